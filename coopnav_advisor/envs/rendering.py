@@ -1,0 +1,146 @@
+"""Matplotlib rendering of CoopNav: agents, landmarks and each agent's visibility circle.
+
+``Renderer.draw(core, env_index)`` returns an RGB array of one environment of a
+:class:`~coopnav_advisor.envs.core.BatchedCoopNav`; :func:`save_animation` writes a list of
+frames to a GIF (pillow) or MP4 (ffmpeg, when installed); :func:`record_episode` runs a policy
+for one episode and saves it.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from coopnav_advisor.envs.core import AGENT_RADIUS, LANDMARK_RADIUS
+
+AGENT_COLORS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860", "#da8bc3"]
+
+
+class Renderer:
+    """Draws one environment of a batched core into a fixed-size matplotlib figure."""
+
+    def __init__(self, visibility: float, size_px: int = 400, human: bool = False) -> None:
+        import matplotlib
+
+        if not human:
+            matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        self._plt = plt
+        self.visibility = visibility
+        self.human = human
+        dpi = 100
+        if human:
+            plt.ion()
+            self.fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+        else:
+            from matplotlib.figure import Figure
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+            self.fig = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+            FigureCanvasAgg(self.fig)
+        self.ax = self.fig.add_axes((0, 0, 1, 1))
+
+    def draw(self, core, env_index: int = 0, title: str | None = None) -> np.ndarray:
+        from matplotlib.patches import Circle
+
+        ax = self.ax
+        ax.clear()
+        agents = core.agent_pos[env_index]
+        landmarks = core.landmark_pos[env_index]
+        extent = max(1.5, float(np.abs(np.concatenate([agents, landmarks])).max()) + 0.3)
+        ax.set_xlim(-extent, extent)
+        ax.set_ylim(-extent, extent)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_facecolor("#f7f7f7")
+        for x, y in landmarks:
+            ax.add_patch(Circle((x, y), LANDMARK_RADIUS, color="#333333", zorder=2))
+        for i, (x, y) in enumerate(agents):
+            color = AGENT_COLORS[i % len(AGENT_COLORS)]
+            if not math.isinf(self.visibility):
+                ax.add_patch(Circle((x, y), self.visibility, fill=False, ls="--", lw=1,
+                                    ec=color, alpha=0.6, zorder=1))
+            ax.add_patch(Circle((x, y), AGENT_RADIUS, color=color, alpha=0.85, zorder=3))
+        label = title if title is not None else f"t = {core.t}"
+        ax.text(0.02, 0.97, label, transform=ax.transAxes, va="top", fontsize=9)
+        self.fig.canvas.draw()
+        frame = np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        if self.human:
+            self._plt.pause(0.001)
+        return frame
+
+    def close(self) -> None:
+        if self.human:
+            self._plt.close(self.fig)
+
+
+def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 10) -> Path:
+    """Write RGB frames to ``path``: ``.gif`` with pillow, ``.mp4`` with ffmpeg."""
+    path = Path(path)
+    if not frames:
+        raise ValueError("frames is empty: nothing to write")
+    suffix = path.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"path must end in .gif or .mp4, got {path.name!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".gif":
+        from PIL import Image
+
+        images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:],
+                       duration=int(1000 / fps), loop=0)
+        return path
+    import matplotlib.animation as animation
+    from matplotlib.figure import Figure
+
+    if not animation.writers.is_available("ffmpeg"):
+        raise RuntimeError("writing .mp4 needs ffmpeg on PATH (apt-get install ffmpeg); use .gif instead")
+    height, width = np.asarray(frames[0]).shape[:2]
+    fig = Figure(figsize=(width / 100, height / 100), dpi=100)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.axis("off")
+    image = ax.imshow(frames[0])
+    writer = animation.FFMpegWriter(fps=fps)
+    with writer.saving(fig, str(path), dpi=100):
+        for frame in frames:
+            image.set_data(frame)
+            writer.grab_frame()
+    return path
+
+
+def record_episode(
+    policy: Callable[[np.ndarray], np.ndarray] | None,
+    path: str | Path,
+    visibility: float = 1.6,
+    seed: int = 0,
+    fps: int = 10,
+    **env_kwargs,
+) -> tuple[Path, float]:
+    """Run one episode and save it as an animation; returns the path and the episode return.
+
+    ``policy`` maps observations ``(N, obs_dim)`` to actions ``(N, 5)``; ``None`` acts uniformly
+    at random. The return is in the env's reward units summed over steps and agents.
+    """
+    from coopnav_advisor.envs.core import BatchedCoopNav
+
+    core = BatchedCoopNav(num_envs=1, visibility=visibility, seed=seed, **env_kwargs)
+    rng = np.random.default_rng(seed)
+    renderer = Renderer(visibility)
+    obs, _ = core.reset(seed=seed)
+    frames = [renderer.draw(core)]
+    total = 0.0
+    done = np.array([False])
+    while not done[0]:
+        if policy is None:
+            actions = rng.uniform(0.0, 1.0, size=(1, core.N, 5))
+        else:
+            actions = np.asarray(policy(obs[0]), dtype=np.float64)[None]
+        obs, _, rewards, done, _ = core.step(actions)
+        total += float(rewards.sum())
+        frames.append(renderer.draw(core, title=f"t = {core.t}   return = {total:.1f}"))
+    return save_animation(frames, path, fps=fps), total
