@@ -73,8 +73,13 @@ class CoopNavConfig:
             raise ValueError(f"physics must be one of {PHYSICS}, got {self.physics!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
-        if not (0.0 <= float(self.local_ratio) <= 1.0):
+        try:
+            local_ratio = float(self.local_ratio)
+        except (TypeError, ValueError):
+            local_ratio = math.nan  # not a number: reported below like any other bad value
+        if not (0.0 <= local_ratio <= 1.0):
             raise ValueError(f"local_ratio must be in [0, 1], got {self.local_ratio!r}")
+        object.__setattr__(self, "local_ratio", local_ratio)
 
     @property
     def obs_dim(self) -> int:
