@@ -1,0 +1,102 @@
+"""The CoopNav actor network, shared by all agents, and Gumbel-softmax exploration.
+
+It sits below the learners on purpose: the teacher loader and the evaluation load actors
+without importing anything of MADDPG.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+ACTION_DIM = 5
+
+
+class Actor(nn.Module):
+    """MLP ``obs (..., obs_dim) -> logits (..., 5)``: obs -> 128 -> 128 -> 5, ReLU.
+
+    With ``aux_head=True`` it also carries ADVISOR's auxiliary imitation-only head, a second
+    linear layer on the same hidden representation (the paper's appendix A.8); ``forward``
+    returns the main logits only, ``forward_with_aux`` returns both.
+    """
+
+    def __init__(self, obs_dim: int, hidden: int = 128, action_dim: int = ACTION_DIM,
+                 aux_head: bool = False) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.hidden = hidden
+        self.action_dim = action_dim
+        self.body = nn.Sequential(
+            nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
+        )
+        self.head = nn.Linear(hidden, action_dim)
+        self.aux = nn.Linear(hidden, action_dim) if aux_head else None
+        # Small initial logits: the first policies act close to uniformly (as in the PIC code).
+        for layer in (self.head, self.aux):
+            if layer is not None:
+                layer.weight.data.mul_(0.1)
+                layer.bias.data.mul_(0.1)
+
+    @property
+    def has_aux_head(self) -> bool:
+        return self.aux is not None
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.head(self.body(obs))
+
+    def forward_with_aux(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.aux is None:
+            raise RuntimeError("this Actor was built without an auxiliary head (aux_head=False)")
+        features = self.body(obs)
+        return self.head(features), self.aux(features)
+
+    def main_state_dict(self) -> dict[str, torch.Tensor]:
+        """The weights of the acting policy alone (no auxiliary head): what a checkpoint ships."""
+        return {k: v for k, v in self.state_dict().items() if not k.startswith("aux.")}
+
+
+def gumbel_softmax_sample(logits: torch.Tensor, temperature: float = 1.0,
+                          generator: torch.Generator | None = None) -> torch.Tensor:
+    """A soft Gumbel-softmax sample, ``softmax((logits + g) / temperature)`` with g ~ Gumbel(0, 1).
+
+    Differentiable in ``logits``; the MADDPG exploration of the paper's code (temperature 1).
+    """
+    uniform = torch.rand(logits.shape, generator=generator, dtype=logits.dtype, device=logits.device)
+    exponential = -torch.log(uniform.clamp_min(1e-20))  # Exp(1) samples, > 0
+    gumbel = -torch.log(exponential.clamp_min(1e-20))
+    return F.softmax((logits + gumbel) / temperature, dim=-1)
+
+
+ACTOR_KIND = "coopnav_actor"
+
+
+def save_actor(path, actor: Actor, card: dict) -> None:
+    """Write the acting policy (no auxiliary head) as a state_dict + JSON card."""
+    from coopnav_advisor.checkpoint import save_checkpoint
+
+    save_checkpoint(path, actor.main_state_dict(),
+                    {"kind": ACTOR_KIND, "obs_dim": actor.obs_dim, "hidden": actor.hidden, **card})
+
+
+def load_actor(path, obs_dim: int | None = None) -> Actor:
+    """Load an actor written by :func:`save_actor`, in eval mode.
+
+    ``obs_dim`` checks that it acts on the observation you will give it (a clear
+    :class:`~coopnav_advisor.checkpoint.CheckpointError` otherwise).
+    """
+    from coopnav_advisor.checkpoint import CheckpointError, load_checkpoint
+
+    tensors, card = load_checkpoint(path)
+    if card.get("kind") != ACTOR_KIND:
+        raise CheckpointError(f"{str(path)!r} is a {card.get('kind')!r} checkpoint, not an actor")
+    if obs_dim is not None and card.get("obs_dim") != obs_dim:
+        raise CheckpointError(
+            f"actor {str(path)!r} takes observations of size {card.get('obs_dim')}, expected {obs_dim}"
+        )
+    actor = Actor(int(card["obs_dim"]), int(card["hidden"]))
+    try:
+        actor.load_state_dict(tensors)
+    except RuntimeError as err:
+        raise CheckpointError(f"actor {str(path)!r} does not match its card: {err}") from None
+    return actor.eval()

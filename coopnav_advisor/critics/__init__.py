@@ -1,0 +1,86 @@
+"""Centralized critics ``critic(obs (B, N, O), actions (B, N, A)) -> (B, 1)``: plain networks."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+__all__ = ["MLPCritic", "PICCritic", "make_critic"]
+
+
+class MLPCritic(nn.Module):
+    """MADDPG's centralized critic: one MLP over every agent's observation and action, concatenated.
+
+    Its input order is the agents' order, so it is not invariant to permuting agents.
+    """
+
+    def __init__(self, num_agents: int, obs_dim: int, action_dim: int, hidden: int = 128) -> None:
+        super().__init__()
+        self.num_agents = num_agents
+        self.net = nn.Sequential(
+            nn.Linear(num_agents * (obs_dim + action_dim), hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, 1),
+        )
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([obs, actions], dim=-1)
+        return self.net(x.flatten(start_dim=-2))
+
+
+class GraphConv(nn.Module):
+    """One graph convolution on the fully connected agent graph.
+
+    ``h_i' = relu(W_self h_i + W_other mean_{j != i} h_j + b)``: every agent is updated by the same
+    weights from itself and the mean of the others, so permuting agents permutes the outputs.
+    Both linear maps are one fused matrix product on ``[h_i, mean_others_i]``.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(2 * in_dim, out_dim)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        n = h.shape[-2]
+        others_mean = (h.sum(dim=-2, keepdim=True) - h) / (n - 1)
+        return torch.relu(self.linear(torch.cat([h, others_mean], dim=-1)))
+
+
+class PICCritic(nn.Module):
+    """Permutation-invariant critic (Liu et al., CoRL 2019): graph convolutions over agents,
+    pooling over agents, a linear value head.
+
+    Each agent's node holds ``[obs_i, action_i]``; two graph convolutions of ``hidden`` units on
+    the fully connected graph, then max (or mean) pooling make the value the same for every
+    ordering of the agents.
+    """
+
+    def __init__(self, num_agents: int, obs_dim: int, action_dim: int, hidden: int = 128,
+                 pool: str = "max") -> None:
+        super().__init__()
+        if pool not in ("max", "mean"):
+            raise ValueError(f"pool must be 'max' or 'mean', got {pool!r}")
+        if num_agents < 2:
+            raise ValueError(f"num_agents must be >= 2 for a graph critic, got {num_agents}")
+        self.num_agents = num_agents
+        self.pool = pool
+        self.gc1 = GraphConv(obs_dim + action_dim, hidden)
+        self.gc2 = GraphConv(hidden, hidden)
+        self.value = nn.Linear(hidden, 1)
+        self.value.weight.data.mul_(0.1)
+        self.value.bias.data.mul_(0.1)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        h = self.gc2(self.gc1(torch.cat([obs, actions], dim=-1)))
+        pooled = h.amax(dim=-2) if self.pool == "max" else h.mean(dim=-2)
+        return self.value(pooled)
+
+
+def make_critic(kind: str, num_agents: int, obs_dim: int, action_dim: int, hidden: int = 128,
+                pool: str = "max") -> nn.Module:
+    """``kind`` "pic" or "mlp"; the one place a critic is chosen by name."""
+    if kind == "pic":
+        return PICCritic(num_agents, obs_dim, action_dim, hidden, pool)
+    if kind == "mlp":
+        return MLPCritic(num_agents, obs_dim, action_dim, hidden)
+    raise ValueError(f"critic must be 'pic' or 'mlp', got {kind!r}")

@@ -1,0 +1,332 @@
+"""The CoopNav training loop: batched collection, replay, the MADDPG learner, evaluation, runs.
+
+Data flows one way: ``BatchedCoopNav`` -> actor (Gumbel-softmax; DAgger mixes in the teacher)
+-> ``ReplayBuffer`` -> ``MADDPGLearner.update`` -> actor. The paper's schedule is kept step for
+step although ``num_envs`` environments are stepped at once: after ``warmup`` transitions, one
+update per ``update_every`` environment steps (so 100 environments give one update per batch
+step), batch 1024.
+
+A run directory holds ``config.json`` (the resolved config), ``metrics.csv`` (one row per
+evaluation), ``actor.pt``/``.json`` (the acting policy at the last evaluation),
+``checkpoint.pt``/``.json`` (everything needed to resume) and ``done.json`` when finished.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from coopnav_advisor.actors import gumbel_softmax_sample, save_actor
+from coopnav_advisor.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from coopnav_advisor.envs.core import BatchedCoopNav
+from coopnav_advisor.evaluation import evaluate
+from coopnav_advisor.maddpg.buffer import ReplayBuffer
+from coopnav_advisor.maddpg.learner import METHODS, TEACHER_METHODS, LearnerSettings, MADDPGLearner
+
+DEFAULT_LR = {"rl": 1e-2, "dagger": 1e-2, "bc_rl_static": 5e-3, "advisor": 5e-3}
+DEFAULT_LR_DECAY = {"rl": True, "dagger": True, "bc_rl_static": False, "advisor": False}
+
+METRIC_FIELDS = [
+    "step", "episodes", "updates", "wall_time", "return_mean", "return_std", "mpe2_return",
+    "collisions", "covered", "critic_loss", "actor_loss", "imitation", "advisor_weight", "q",
+    "beta", "lr",
+]
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines a CoopNav run (defaults: the paper's code, DESIGN.md).
+
+    method: "rl" (MADDPG), "dagger", "bc_rl_static" or "advisor".
+    visibility: the student's visibility radius (> 0; ``math.inf`` for full observation).
+    visibility_flags: append visible/unseen flags to the student's observation.
+    critic / pool: "pic" (graph critic, "max" or "mean" pooling) or "mlp" (MADDPG's).
+    steps: environment steps (1.5M = 60000 episodes of 25 steps).
+    num_envs: environments stepped at once; must divide ``update_every`` or be a multiple of it.
+    update_every: environment steps per learner update (the paper: 100).
+    warmup: transitions collected before the first update (the paper: 1024).
+    batch_size, buffer_size, gamma, tau, hidden, grad_clip: as the paper's code.
+    lr: Adam learning rate of actor and critic; None = method default (1e-2 for rl/dagger,
+        5e-3 for the static mix and ADVISOR). lr_decay: None = method default (rl and dagger
+        decay as the PIC code: constant for half the updates, then linearly to 0).
+    alpha: ADVISOR's temperature in ``w = exp(-alpha d)`` (the paper's CoopNav runs: 0.01).
+    advisor_threshold: weights below it become 0 (0 = off, as the paper's CoopNav runs).
+    static_weight: the imitation weight of bc_rl_static (0.5).
+    dagger_beta: DAgger executes the teacher's action with probability beta ** episode.
+    teacher: path of the teacher actor; None = the shipped full-visibility teacher.
+    eval_every / eval_episodes / eval_seed: evaluation schedule (the paper: 25k steps, 200 episodes).
+    physics / reward: the environment (the paper: "mpe" / "paper").
+    seed: seeds the environments, the networks and the noise.
+    torch_threads: intra-op threads for torch (2 on this project's 2-core reference machine).
+    """
+
+    method: str = "rl"
+    visibility: float = math.inf
+    visibility_flags: bool = False
+    critic: str = "pic"
+    pool: str = "max"
+    steps: int = 1_500_000
+    num_envs: int = 100
+    update_every: int = 100
+    warmup: int = 1024
+    batch_size: int = 1024
+    buffer_size: int = 1_000_000
+    gamma: float = 0.95
+    tau: float = 0.01
+    hidden: int = 128
+    grad_clip: float = 0.5
+    lr: float | None = None
+    lr_decay: bool | None = None
+    alpha: float = 0.01
+    advisor_threshold: float = 0.0
+    static_weight: float = 0.5
+    dagger_beta: float = 0.99995
+    teacher: str | None = None
+    eval_every: int = 25_000
+    eval_episodes: int = 200
+    eval_seed: int = 12345
+    physics: str = "mpe"
+    reward: str = "paper"
+    N: int = 3
+    max_cycles: int = 25
+    seed: int = 0
+    torch_threads: int = 2
+    extra: dict = field(default_factory=dict)
+
+    def resolved(self) -> "TrainConfig":
+        """A copy with method defaults filled in and every field checked (clear errors)."""
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        visibility = float(self.visibility)
+        if math.isnan(visibility) or visibility <= 0:
+            raise ValueError(f"visibility must be a positive number or inf, got {self.visibility!r}")
+        for name in ("steps", "num_envs", "update_every", "batch_size", "buffer_size",
+                     "eval_every", "eval_episodes", "hidden", "max_cycles", "torch_threads"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.num_envs % self.update_every and self.update_every % self.num_envs:
+            raise ValueError(
+                f"num_envs ({self.num_envs}) must divide update_every ({self.update_every}) or be a "
+                "multiple of it, so that updates keep the paper's ratio to environment steps"
+            )
+        if not 0.0 < self.dagger_beta <= 1.0:
+            raise ValueError(f"dagger_beta must be in (0, 1], got {self.dagger_beta}")
+        if self.alpha < 0:
+            raise ValueError(f"alpha must be >= 0, got {self.alpha}")
+        lr = DEFAULT_LR[self.method] if self.lr is None else float(self.lr)
+        if not lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr!r}")
+        lr_decay = DEFAULT_LR_DECAY[self.method] if self.lr_decay is None else bool(self.lr_decay)
+        return dataclasses.replace(self, visibility=visibility, lr=lr, lr_decay=lr_decay)
+
+    def to_json(self) -> dict:
+        data = dataclasses.asdict(self)
+        data["visibility"] = "inf" if math.isinf(self.visibility) else self.visibility
+        return data
+
+    @classmethod
+    def from_json(cls, data: dict) -> "TrainConfig":
+        data = dict(data)
+        data["visibility"] = float(data["visibility"])
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+    @property
+    def total_updates(self) -> int:
+        return max(1, (self.steps - self.warmup) // self.update_every)
+
+
+def default_run_name(config: TrainConfig) -> str:
+    vis = "inf" if math.isinf(config.visibility) else f"{config.visibility:g}"
+    return f"{config.method}_vis{vis}_{config.critic}_seed{config.seed}"
+
+
+def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: bool = False,
+          progress: bool = True) -> Path:
+    """Train one run and return its directory; see the module docstring for what it writes.
+
+    With ``resume=True`` the run continues from ``run_dir/checkpoint.pt`` (networks, optimizers,
+    counters and random states; the replay buffer is not saved and refills from new experience).
+    """
+    if resume:
+        if run_dir is None:
+            raise ValueError("resume needs the run directory")
+        run_dir = Path(run_dir)
+        config_path = run_dir / "config.json"
+        if not config_path.is_file():
+            raise FileNotFoundError(f"cannot resume: {str(config_path)!r} does not exist")
+        if (run_dir / "done.json").exists():
+            raise ValueError(f"cannot resume {str(run_dir)!r}: the run has already finished")
+        config = TrainConfig.from_json(json.loads(config_path.read_text())).resolved()
+    else:
+        config = config.resolved()
+        run_dir = Path(run_dir) if run_dir is not None else Path("runs") / default_run_name(config)
+    torch.set_num_threads(config.torch_threads)
+
+    teacher = _load_teacher_for(config)  # before anything is written: a bad teacher leaves no run dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        if (run_dir / "metrics.csv").exists():
+            raise FileExistsError(
+                f"{str(run_dir)!r} already holds a run; pass --resume to continue it or choose --out"
+            )
+        atomic_write_json(run_dir / "config.json", config.to_json())
+
+    torch.manual_seed(config.seed)
+    env = BatchedCoopNav(num_envs=config.num_envs, N=config.N, visibility=config.visibility,
+                         physics=config.physics, reward=config.reward,
+                         max_cycles=config.max_cycles, visibility_flags=config.visibility_flags,
+                         seed=config.seed)
+    learner = MADDPGLearner(
+        config.N, env.obs_dim,
+        LearnerSettings(method=config.method, critic=config.critic, pool=config.pool,
+                        hidden=config.hidden, lr=config.lr, gamma=config.gamma, tau=config.tau,
+                        grad_clip=config.grad_clip, alpha=config.alpha,
+                        advisor_threshold=config.advisor_threshold,
+                        static_weight=config.static_weight),
+        total_updates=config.total_updates, lr_decay=config.lr_decay,
+    )
+    buffer = ReplayBuffer(min(config.buffer_size, config.steps), config.N, env.obs_dim,
+                          env.teacher_obs_dim, seed=config.seed + 1)
+    mixing_rng = np.random.default_rng(config.seed + 2)
+    counters = {"step": 0, "episodes": 0, "updates": 0, "wall_time": 0.0, "next_eval": 0}
+    if resume:
+        counters = _restore(run_dir, learner, env, buffer, mixing_rng)
+
+    updates_per_batch_step = config.num_envs / config.update_every
+    pbar = None
+    if progress:
+        from tqdm import tqdm
+
+        pbar = tqdm(total=config.steps, initial=counters["step"], unit="step", unit_scale=True,
+                    dynamic_ncols=True, desc=default_run_name(config))
+    started = time.perf_counter() - counters["wall_time"]
+    update_credit = 0.0
+    last_stats: dict[str, float] = {}
+    metrics_path = run_dir / "metrics.csv"
+
+    obs, teacher_obs = env.reset()
+    while True:
+        finished = counters["step"] >= config.steps
+        if counters["step"] >= counters["next_eval"] or finished:  # always at an episode boundary
+            counters["wall_time"] = time.perf_counter() - started
+            counters["next_eval"] = counters["step"] + config.eval_every
+            row = _evaluate_and_save(config, run_dir, learner, env, buffer, mixing_rng, counters,
+                                     last_stats, metrics_path)
+            if pbar is not None:
+                pbar.set_postfix(eval_return=f"{row['return_mean']:.1f}")
+        if finished:
+            break
+        for _ in range(config.max_cycles):
+            obs, teacher_obs = _collect_step(
+                config, env, learner, teacher, buffer, obs, teacher_obs, counters, mixing_rng)
+            if len(buffer) >= config.warmup:
+                update_credit += updates_per_batch_step
+                while update_credit >= 1.0:
+                    last_stats = learner.update(_to_tensors(buffer.sample(config.batch_size)))
+                    counters["updates"] += 1
+                    update_credit -= 1.0
+            if pbar is not None:
+                pbar.update(config.num_envs)
+        counters["episodes"] += config.num_envs
+        obs, teacher_obs = env.reset()
+    if pbar is not None:
+        pbar.close()
+    atomic_write_json(run_dir / "done.json", {"step": counters["step"], "wall_time": counters["wall_time"]})
+    return run_dir
+
+
+def _load_teacher_for(config: TrainConfig):
+    if config.method not in TEACHER_METHODS:
+        return None
+    from coopnav_advisor.teachers import load_teacher
+
+    return load_teacher(config.teacher, N=config.N)
+
+
+def dagger_beta(config: TrainConfig, episodes: int) -> float:
+    """Probability that DAgger executes the teacher's action during episode number ``episodes``."""
+    return config.dagger_beta ** episodes if config.method == "dagger" else 0.0
+
+
+@torch.inference_mode()
+def _collect_step(config, env, learner, teacher, buffer, obs, teacher_obs, counters, mixing_rng):
+    """Act in every environment once and store the transitions."""
+    logits = learner.actor(torch.from_numpy(obs))
+    actions = gumbel_softmax_sample(logits)
+    if teacher is not None:
+        teacher_logits = teacher(torch.from_numpy(teacher_obs))
+        teacher_probs = F.softmax(teacher_logits, dim=-1)
+        beta = dagger_beta(config, counters["episodes"])
+        if beta > 0:
+            use_teacher = torch.from_numpy(mixing_rng.random(actions.shape[:-1]) < beta)
+            actions = torch.where(use_teacher[..., None], gumbel_softmax_sample(teacher_logits), actions)
+        teacher_probs = teacher_probs.numpy()
+    else:
+        teacher_probs = np.zeros(actions.shape, np.float32)
+    actions = actions.numpy()
+    next_obs, next_teacher_obs, rewards, _, _ = env.step(actions)
+    # The paper's reward is shared (identical for every agent); for mpe2's per-agent reward the
+    # shared critic learns the agents' mean.
+    buffer.add(obs=obs, next_obs=next_obs, teacher_obs=teacher_obs, teacher_probs=teacher_probs,
+               actions=actions, reward=rewards.mean(axis=1))
+    counters["step"] += config.num_envs
+    return next_obs, next_teacher_obs
+
+
+def _to_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {name: torch.from_numpy(value) for name, value in batch.items()}
+
+
+def _evaluate_and_save(config, run_dir, learner, env, buffer, mixing_rng, counters, last_stats,
+                       metrics_path) -> dict:
+    result = evaluate(learner.actor, config.visibility, episodes=config.eval_episodes,
+                      seed=config.eval_seed, N=config.N, max_cycles=config.max_cycles,
+                      physics=config.physics, visibility_flags=config.visibility_flags)
+    learner.actor.train()
+    row = {
+        "step": counters["step"], "episodes": counters["episodes"], "updates": counters["updates"],
+        "wall_time": round(counters["wall_time"], 2),
+        **{k: result[k] for k in ("return_mean", "return_std", "mpe2_return", "collisions", "covered")},
+        **{k: last_stats.get(k, "") for k in ("critic_loss", "actor_loss", "imitation", "advisor_weight", "q")},
+        "beta": dagger_beta(config, counters["episodes"]), "lr": learner.lr,
+    }
+    new_file = not metrics_path.exists()
+    with open(metrics_path, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
+        if new_file:
+            writer.writeheader()
+        writer.writerow(row)
+        f.flush()
+    card = {"config": config.to_json(), "step": counters["step"], "evaluation": result}
+    save_actor(run_dir / "actor.pt", learner.actor, card)
+    state = {
+        "learner": learner.state_dict(),
+        "counters": dict(counters),
+        "env_rng": env.np_random.bit_generator.state,
+        "mixing_rng": mixing_rng.bit_generator.state,
+        "buffer_rng": buffer.rng.bit_generator.state,
+        "torch_rng": torch.get_rng_state(),
+    }
+    save_checkpoint(run_dir / "checkpoint.pt", state, {"kind": "coopnav_run", **card})
+    return row
+
+
+def _restore(run_dir, learner, env, buffer, mixing_rng) -> dict:
+    tensors, _ = load_checkpoint(run_dir / "checkpoint.pt")
+    learner.load_state_dict(tensors["learner"])
+    env.np_random.bit_generator.state = tensors["env_rng"]
+    mixing_rng.bit_generator.state = tensors["mixing_rng"]
+    buffer.rng.bit_generator.state = tensors["buffer_rng"]
+    torch.set_rng_state(tensors["torch_rng"])
+    return dict(tensors["counters"])
