@@ -88,8 +88,8 @@ class MADDPGLearner:
             if not total_updates:
                 raise ValueError("lr_decay needs total_updates")
             factor = _paper_lr_schedule(total_updates)
-            self.schedulers = [torch.optim.lr_scheduler.LambdaLR(opt, factor)
-                               for opt in (self.actor_optim, self.critic_optim)]
+            used = (self.actor_optim, self.critic_optim) if self.uses_rl else (self.actor_optim,)
+            self.schedulers = [torch.optim.lr_scheduler.LambdaLR(opt, factor) for opt in used]
 
     # ------------------------------------------------------------------ the update
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:

@@ -1,0 +1,111 @@
+"""End-to-end: coopnav-train writes a run that coopnav-eval loads and --resume continues."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from coopnav_advisor.actors import Actor, load_actor, save_actor
+from coopnav_advisor.checkpoint import CheckpointError
+from coopnav_advisor.cli import eval_main, train_main
+
+TINY = ["--steps", "2000", "--num-envs", "20", "--batch-size", "64", "--warmup", "200",
+        "--eval-every", "1000", "--eval-episodes", "10", "--no-progress", "--torch-threads", "1"]
+
+
+def read_metrics(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture
+def tiny_teacher(tmp_path):
+    torch.manual_seed(0)
+    path = tmp_path / "teacher.pt"
+    save_actor(path, Actor(14), {"note": "random test teacher"})
+    return path
+
+
+def test_train_writes_config_metrics_and_checkpoints(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert train_main(["--method", "rl", "--visibility", "1.6", "--out", str(run), *TINY]) == 0
+    config = json.loads((run / "config.json").read_text())
+    assert config["method"] == "rl" and config["visibility"] == 1.6 and config["lr"] == 0.01
+    rows = read_metrics(run)
+    assert [int(r["step"]) for r in rows] == [0, 1000, 2000]
+    # One update per 100 environment steps once the warmup is collected.
+    assert 15 <= int(rows[-1]["updates"]) <= (2000 - 200) // 100
+    assert (run / "checkpoint.pt").is_file() and (run / "actor.json").is_file()
+    assert (run / "done.json").is_file()
+
+    capsys.readouterr()
+    assert eval_main([str(run), "--episodes", "5"]) == 0
+    table = capsys.readouterr().out
+    assert "return_mean" in table and "@vis 1.6" in table
+
+
+def test_resume_continues_from_the_saved_step(tmp_path):
+    run = tmp_path / "run"
+    # A run "killed" after 1000 steps: train 1000 steps, then pretend the budget was larger.
+    train_main(["--method", "rl", "--out", str(run), *TINY[:1], "1000", *TINY[2:]])
+    config = json.loads((run / "config.json").read_text())
+    config["steps"] = 2000
+    (run / "config.json").write_text(json.dumps(config))
+    (run / "done.json").unlink()
+    saved_updates = int(read_metrics(run)[-1]["updates"])
+
+    assert train_main(["--resume", str(run), "--no-progress"]) == 0
+    rows = read_metrics(run)
+    assert [int(r["step"]) for r in rows] == [0, 1000, 2000]  # no step evaluated twice
+    assert int(rows[-1]["updates"]) > saved_updates
+
+
+def test_resume_refuses_a_finished_run(tmp_path):
+    run = tmp_path / "run"
+    train_main(["--method", "rl", "--out", str(run), *TINY[:1], "500", *TINY[2:]])
+    with pytest.raises(SystemExit) as exit_info:
+        train_main(["--resume", str(run), "--no-progress"])
+    assert exit_info.value.code == 2
+
+
+@pytest.mark.parametrize("method", ["dagger", "bc_rl_static", "advisor"])
+def test_student_methods_run_end_to_end(tmp_path, tiny_teacher, method):
+    run = tmp_path / method
+    assert train_main(["--method", method, "--visibility", "1.2", "--teacher", str(tiny_teacher),
+                       "--out", str(run), *TINY]) == 0
+    rows = read_metrics(run)
+    assert float(rows[-1]["imitation"]) >= 0
+    if method == "advisor":
+        assert 0 < float(rows[-1]["advisor_weight"]) <= 1
+    if method == "dagger":
+        assert rows[-1]["critic_loss"] == ""  # DAgger trains no critic
+        assert 0 < float(rows[-1]["beta"]) < 1
+
+
+def test_bad_inputs_are_clear_errors_and_leave_no_run(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        train_main(["--method", "nonsense", "--out", str(tmp_path / "a")])
+    assert "invalid choice" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train_main(["--visibility", "0", "--out", str(tmp_path / "b")])
+    assert "--visibility" in capsys.readouterr().err
+
+    wrong_shape = tmp_path / "wrong.pt"
+    save_actor(wrong_shape, Actor(19), {})
+    with pytest.raises(SystemExit):
+        train_main(["--method", "advisor", "--teacher", str(wrong_shape), "--out", str(tmp_path / "c"), *TINY])
+    assert "observations of size 19" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
+
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"not a checkpoint")
+    (tmp_path / "corrupt.json").write_text(json.dumps({"format_version": 1, "kind": "coopnav_actor",
+                                                     "obs_dim": 14, "hidden": 128}))
+    with pytest.raises(SystemExit):
+        train_main(["--method", "dagger", "--teacher", str(corrupt), "--out", str(tmp_path / "d"), *TINY])
+    assert "corrupt" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_actor(tmp_path / "missing.pt")
