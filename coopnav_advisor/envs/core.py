@@ -152,9 +152,11 @@ class BatchedCoopNav:
         incidence[pairs_i, np.arange(len(pairs_i))] = 1.0
         incidence[pairs_j, np.arange(len(pairs_i))] = -1.0
         self._pair_incidence = incidence
-        # others[i] = indices of the other agents, in index order (the observation's order).
-        self._others = np.array([[k for k in range(n) if k != i] for i in range(n)], dtype=np.intp)
-        self._not_self = ~np.eye(n, dtype=bool)
+        # Observed entities of agent i, as indices into [landmarks..., agents...]: every landmark,
+        # then every other agent in index order (the observation's order).
+        self._observed = np.array(
+            [list(range(n)) + [n + k for k in range(n) if k != i] for i in range(n)], dtype=np.intp
+        )
 
     # ------------------------------------------------------------------ episode control
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -185,11 +187,12 @@ class BatchedCoopNav:
             self.agent_vel = self.agent_vel * (1.0 - DAMPING) + force / MASS * DT
         self.t += 1
 
-        rewards, info = self._rewards_and_stats()
+        relative, dist = self._geometry()
+        rewards, info = self._rewards_and_stats(dist)
         done_now = self.t >= self.config.max_cycles
         self._needs_reset = done_now
         done = np.full(self.num_envs, done_now)
-        obs, teacher_obs = self.observe()
+        obs, teacher_obs = self._observe(relative, dist)
         return obs, teacher_obs, rewards, done, info
 
     # ------------------------------------------------------------------ physics
@@ -198,72 +201,101 @@ class BatchedCoopNav:
         expected = (self.num_envs, self.N, ACTION_DIM)
         if actions.shape != expected:
             raise ValueError(f"actions must have shape {expected} (num_envs, N, 5), got {actions.shape}")
-        if np.isnan(actions).any():
+        if np.isnan(actions.min()):  # min propagates NaN: one cheap reduction over the batch
             raise ValueError("actions contain NaN; each action is a 5-vector in [0, 1]")
-        return np.clip(actions, 0.0, 1.0)
+        return np.minimum(np.maximum(actions, 0.0), 1.0)  # clip to [0, 1] (cheaper than np.clip)
 
     @staticmethod
     def _action_force(actions: np.ndarray) -> np.ndarray:
         # [no-op, -x, +x, -y, +y] -> force (+x - -x, +y - -y), as mpe2's continuous actions.
-        return ACTION_SENSITIVITY * (actions[..., [2, 4]] - actions[..., [1, 3]])
+        return (actions[..., 2::2] - actions[..., 1:4:2]) * ACTION_SENSITIVITY
 
     def _contact_force(self) -> np.ndarray:
         """Softplus contact force between every pair of agents (landmarks do not collide)."""
-        delta = self.agent_pos[:, self._pair_i] - self.agent_pos[:, self._pair_j]  # (B, P, 2)
-        dist = np.sqrt(np.sum(delta * delta, axis=-1, keepdims=True))
+        pos = self.agent_pos
+        delta = pos.take(self._pair_i, axis=1) - pos.take(self._pair_j, axis=1)  # (B, P, 2)
+        dist = _norm(delta)[..., None]  # (B, P, 1)
         penetration = np.logaddexp(0.0, -(dist - COLLISION_DISTANCE) / CONTACT_MARGIN) * CONTACT_MARGIN
         # Two agents at exactly the same point push with no direction (mpe2 would give NaN).
         pair_force = CONTACT_FORCE * delta / np.maximum(dist, 1e-12) * penetration
-        return np.einsum("np,bpk->bnk", self._pair_incidence, pair_force)
+        return np.matmul(self._pair_incidence, pair_force)  # (N, P) @ (B, P, 2) -> (B, N, 2)
 
     # ------------------------------------------------------------------ rewards and observations
-    def _rewards_and_stats(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        to_landmarks = self.landmark_pos[:, None, :, :] - self.agent_pos[:, :, None, :]  # (B, A, L, 2)
-        landmark_dist = np.sqrt(np.sum(to_landmarks**2, axis=-1))
-        nearest = landmark_dist.min(axis=1)  # (B, L)
-        total_distance = nearest.sum(axis=-1)  # (B,)
-        covered = (nearest < COVER_DISTANCE).sum(axis=-1)
+    def _geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """What each agent observes, before masking: offsets ``(B, N, 2N-1, 2)`` from the agent to
+        every landmark and then every other agent, and their lengths ``(B, N, 2N-1)``.
 
-        between = self.agent_pos[:, :, None, :] - self.agent_pos[:, None, :, :]
-        touching = np.sqrt(np.sum(between**2, axis=-1)) < COLLISION_DISTANCE  # (B, N, N), diag True
-        collisions = (touching & self._not_self).sum(axis=-1)  # (B, N)
+        Computed once per state and shared by the rewards, statistics and observations.
+        """
+        entities = np.concatenate([self.landmark_pos, self.agent_pos], axis=1)  # (B, 2N, 2)
+        relative = entities.take(self._observed, axis=1) - self.agent_pos[:, :, None, :]
+        return relative, _norm(relative)
+
+    def _rewards_and_stats(self, dist: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        n = self.N
+        # each landmark's nearest agent (B, L), as a running minimum over the agents
+        nearest = dist[:, 0, :n]
+        for agent in range(1, n):
+            nearest = np.minimum(nearest, dist[:, agent, :n])
+        total_distance = _sum_last(nearest)  # (B,)
+        covered = _sum_last(nearest < COVER_DISTANCE)
+        collisions = _sum_last(dist[:, :, n:] < COLLISION_DISTANCE)  # (B, N) other agents within 0.3
 
         if self.config.reward == "paper":
             # Original MPE, shared: sum over agents of (-distance - collisions counting oneself).
-            shared = -self.N * total_distance - touching.sum(axis=(1, 2))
-            rewards = np.repeat(shared[:, None], self.N, axis=1)
+            shared = -n * total_distance - (_sum_last(collisions) + n)
+            rewards = np.repeat(shared[:, None], n, axis=1)
         else:
-            ratio = float(self.config.local_ratio)
+            ratio = self.config.local_ratio
             rewards = (1.0 - ratio) * -total_distance[:, None] - ratio * collisions
         info = {
             "collisions": collisions,
             "landmark_distance": total_distance,
             "covered": covered,
         }
-        return rewards.astype(np.float64), info
+        return rewards, info
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """``(obs, teacher_obs)`` of the current state, float32."""
+        return self._observe(*self._geometry())
+
+    def _observe(self, relative: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         B, n = self.num_envs, self.N
-        rel_landmarks = self.landmark_pos[:, None, :, :] - self.agent_pos[:, :, None, :]  # (B, N, N, 2)
-        rel_agents_all = self.agent_pos[:, None, :, :] - self.agent_pos[:, :, None, :]
-        rel_agents = rel_agents_all[:, np.arange(n)[:, None], self._others]  # (B, N, N-1, 2)
-        own = np.concatenate([self.agent_vel, self.agent_pos], axis=-1)  # (B, N, 4)
-        relative = np.concatenate([rel_landmarks, rel_agents], axis=2)  # (B, N, 2N-1, 2)
-        teacher_obs = np.concatenate([own, relative.reshape(B, n, -1)], axis=-1).astype(np.float32)
+        m = 2 * n - 1  # observed entities: the landmarks, then the other agents
+        teacher_obs = np.empty((B, n, self.teacher_obs_dim), dtype=np.float32)
+        teacher_obs[..., 0:2] = self.agent_vel
+        teacher_obs[..., 2:4] = self.agent_pos
+        teacher_obs[..., 4:] = relative.reshape(B, n, 2 * m)
 
         visibility = self.config.visibility
         if math.isinf(visibility) and not self.config.visibility_flags:
             return teacher_obs.copy(), teacher_obs
-        visible = np.sqrt(np.sum(relative**2, axis=-1)) < visibility  # (B, N, 2N-1)
-        seen = (relative * visible[..., None]).reshape(B, n, -1)
-        parts = [own, seen]
+        visible = dist < visibility  # (B, N, 2N-1)
+        obs = np.empty((B, n, self.obs_dim), dtype=np.float32)
+        obs[..., :4] = teacher_obs[..., :4]
+        seen = obs[..., 4 : 4 + 2 * m].reshape(B, n, m, 2)  # a view into obs
+        np.multiply(teacher_obs[..., 4:].reshape(B, n, m, 2), visible[..., None], out=seen)
         if self.config.visibility_flags:
-            parts.append(visible.astype(np.float64))
-        obs = np.concatenate(parts, axis=-1).astype(np.float32)
+            obs[..., 4 + 2 * m :] = visible
         return obs, teacher_obs
 
     def state(self) -> np.ndarray:
         """Global state per environment: every agent's full observation, concatenated (as mpe2)."""
         _, teacher_obs = self.observe()
         return teacher_obs.reshape(self.num_envs, -1)
+
+
+def _sum_last(x: np.ndarray) -> np.ndarray:
+    """``x.sum(axis=-1)`` for a short last axis (N or 2N-1 entries) as whole-array additions,
+    several times faster than numpy's reduction over a tiny axis; booleans are counted."""
+    total = x[..., 0].astype(np.int64) if x.dtype == bool else x[..., 0]
+    for k in range(1, x.shape[-1]):
+        total = total + x[..., k]
+    return total
+
+
+def _norm(vectors: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis of length 2; as mpe2's sqrt(sum(square)), but cheaper
+    than a reduction over a tiny axis."""
+    x, y = vectors[..., 0], vectors[..., 1]
+    return np.sqrt(x * x + y * y)
