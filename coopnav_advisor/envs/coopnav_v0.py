@@ -158,12 +158,58 @@ class CoopNavParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, np.ndarray]):
         if not self.agents:
             raise RuntimeError("the episode is over: call reset() before step()")
+        agents = self.agents
+        try:  # the common case in one conversion; anything unusual is diagnosed below
+            batch = np.array([actions[agent] for agent in agents], dtype=np.float64)
+        except (KeyError, TypeError, ValueError):
+            batch = None
+        if (
+            batch is None
+            or batch.shape != (len(agents), ACTION_DIM)
+            or len(actions) != len(agents)
+            or np.isnan(batch.min())
+        ):
+            self._raise_action_error(actions)
+        obs, teacher_obs, rewards, done, info = self.core.step(batch[None])
+        done_now = bool(done[0])
+        landmark_distance = float(info["landmark_distance"][0])
+        covered = int(info["covered"][0])
+        infos = {
+            agent: {
+                "teacher_obs": teacher,
+                "collisions": collisions,
+                "landmark_distance": landmark_distance,
+                "covered": covered,
+            }
+            for agent, teacher, collisions in zip(agents, teacher_obs[0], info["collisions"][0].tolist())
+        }
+        observations = dict(zip(agents, obs[0]))
+        reward_dict = dict(zip(agents, rewards[0].tolist()))
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, done_now)
+        if done_now:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, reward_dict, terminations, truncations, infos
+
+    def _raise_action_error(self, actions: dict[str, np.ndarray]) -> None:
+        """Raise the error that names what is wrong with ``actions`` (the slow path of step)."""
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
         missing = [agent for agent in self.agents if agent not in actions]
         if missing:
             raise ValueError(f"actions is missing an action for {missing}; expected keys {self.agents}")
-        batch = np.empty((1, self.core.N, ACTION_DIM))
-        for i, agent in enumerate(self.agents):
-            action = np.asarray(actions[agent], dtype=np.float64)
+        unknown = [agent for agent in actions if agent not in self.agents]
+        if unknown:
+            raise ValueError(f"actions has keys that are not agents: {unknown}; expected keys {self.agents}")
+        for agent in self.agents:
+            try:
+                action = np.asarray(actions[agent], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"actions[{agent!r}] must be {ACTION_DIM} numbers in [0, 1], got {actions[agent]!r}"
+                ) from None
             if action.shape != (ACTION_DIM,):
                 raise ValueError(
                     f"actions[{agent!r}] must have shape ({ACTION_DIM},) with values in [0, 1], "
@@ -171,27 +217,7 @@ class CoopNavParallelEnv(ParallelEnv):
                 )
             if np.isnan(action).any():
                 raise ValueError(f"actions[{agent!r}] contains NaN; values must be in [0, 1]")
-            batch[0, i] = action
-        obs, teacher_obs, rewards, done, info = self.core.step(batch)
-        agents = self.agents
-        observations = {agent: obs[0, i] for i, agent in enumerate(agents)}
-        reward_dict = {agent: float(rewards[0, i]) for i, agent in enumerate(agents)}
-        terminations = {agent: False for agent in agents}
-        truncations = {agent: bool(done[0]) for agent in agents}
-        infos = {
-            agent: {
-                "teacher_obs": teacher_obs[0, i],
-                "collisions": int(info["collisions"][0, i]),
-                "landmark_distance": float(info["landmark_distance"][0]),
-                "covered": int(info["covered"][0]),
-            }
-            for i, agent in enumerate(agents)
-        }
-        if done[0]:
-            self.agents = []
-        if self.render_mode == "human":
-            self.render()
-        return observations, reward_dict, terminations, truncations, infos
+        raise AssertionError("unreachable: _raise_action_error found nothing wrong")  # pragma: no cover
 
     def state(self) -> np.ndarray:
         return self.core.state()[0]
