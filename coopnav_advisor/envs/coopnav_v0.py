@@ -114,6 +114,10 @@ class CoopNavParallelEnv(ParallelEnv):
     ) -> None:
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        if render_mode == "human":
+            from coopnav_advisor.envs.rendering import require_display
+
+            require_display()
         self.core = BatchedCoopNav(
             num_envs=1,
             N=N,

@@ -23,17 +23,13 @@ class Renderer:
     """Draws one environment of a batched core into a fixed-size matplotlib figure."""
 
     def __init__(self, visibility: float, size_px: int = 400, human: bool = False) -> None:
-        import matplotlib
-
-        if not human:
-            matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-
-        self._plt = plt
+        # Off-screen frames use a bare Agg canvas: no pyplot, and the user's backend is untouched.
+        self._plt = require_display() if human else None
         self.visibility = visibility
         self.human = human
         dpi = 100
         if human:
+            plt = self._plt
             plt.ion()
             self.fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
         else:
@@ -77,6 +73,22 @@ class Renderer:
     def close(self) -> None:
         if self.human:
             self._plt.close(self.fig)
+
+
+NON_INTERACTIVE_BACKENDS = {"agg", "cairo", "pdf", "pgf", "ps", "svg", "template"}
+
+
+def require_display():
+    """pyplot, if it can show windows; otherwise a clear error (render_mode="human" needs one)."""
+    import matplotlib.pyplot as plt
+
+    backend = plt.get_backend().lower()
+    if backend in NON_INTERACTIVE_BACKENDS:
+        raise RuntimeError(
+            f"render_mode='human' needs a display, but matplotlib's backend is {backend!r} "
+            "which cannot open windows (no display?); use render_mode='rgb_array' and save_animation()"
+        )
+    return plt
 
 
 def save_animation(frames: Sequence[np.ndarray], path: str | Path, fps: int = 10) -> Path:
