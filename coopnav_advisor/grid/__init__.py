@@ -1,0 +1,29 @@
+"""Single-agent grid tasks of the ADVISOR paper: PoisonedDoors and 2D-Lighthouse, with experts.
+
+Each task is one numpy implementation stepped in batches (``Batched*``) plus a thin Gymnasium
+``Env`` view over a batch of one. Nothing here imports a learning library.
+"""
+
+from coopnav_advisor.grid.lighthouse import BatchedLighthouse, LighthouseEnv, expert_mean_episode_length
+from coopnav_advisor.grid.poisoned_doors import BatchedPoisonedDoors, PoisonedDoorsEnv
+
+__all__ = [
+    "BatchedLighthouse",
+    "LighthouseEnv",
+    "BatchedPoisonedDoors",
+    "PoisonedDoorsEnv",
+    "expert_mean_episode_length",
+    "make_batched",
+    "TASKS",
+]
+
+TASKS = ("poisoned_doors", "lighthouse")
+
+
+def make_batched(task: str, num_envs: int, seed: int | None = None, **kwargs):
+    """The batched core of ``task`` (one of ``TASKS``) with task arguments ``kwargs``."""
+    if task == "poisoned_doors":
+        return BatchedPoisonedDoors(num_envs, seed=seed, **kwargs)
+    if task == "lighthouse":
+        return BatchedLighthouse(num_envs, seed=seed, **kwargs)
+    raise ValueError(f"unknown task {task!r}; allowed: {', '.join(TASKS)}")
