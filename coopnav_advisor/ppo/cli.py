@@ -1,0 +1,71 @@
+"""``advisor-grid-train``: train one grid-task run; every flag is a ``TrainConfig`` field."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import typing
+from typing import Sequence
+
+from coopnav_advisor.grid import TASKS
+from coopnav_advisor.ppo.config import TrainConfig
+from coopnav_advisor.ppo.routines import METHODS
+
+__all__ = ["build_parser", "config_from_args", "main"]
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes"):
+        return True
+    if text.lower() in ("0", "false", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """One flag per ``TrainConfig`` field (``--total-steps`` for ``total_steps``)."""
+    parser = argparse.ArgumentParser(
+        prog="advisor-grid-train",
+        description="Train PPO / imitation / ADVISOR on a grid task (PoisonedDoors, 2D-Lighthouse).",
+    )
+    hints = typing.get_type_hints(TrainConfig)
+    for field in dataclasses.fields(TrainConfig):
+        flag = "--" + field.name.replace("_", "-")
+        hint = hints[field.name]
+        base = next((a for a in typing.get_args(hint) if a is not type(None)), hint)
+        kwargs: dict = {"default": None, "help": f"default: {field.default}"}
+        if field.name == "task":
+            kwargs["choices"] = TASKS
+        elif field.name == "method":
+            kwargs["choices"] = METHODS
+        if base is bool:
+            kwargs["type"] = _parse_bool
+            kwargs["metavar"] = "{true,false}"
+        else:
+            kwargs["type"] = base
+        parser.add_argument(flag, **kwargs)
+    return parser
+
+
+def config_from_args(argv: Sequence[str] | None = None) -> TrainConfig:
+    """Parse ``argv`` into a resolved ``TrainConfig`` (errors name the flag and allowed values)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in vars(args).items() if v is not None}
+    try:
+        return TrainConfig(**overrides).resolved()
+    except ValueError as exc:
+        parser.error(str(exc))
+        raise  # unreachable
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    from coopnav_advisor.ppo.ppo import train  # torch import only after argument checks
+
+    summary = train(config_from_args(argv))
+    print(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()

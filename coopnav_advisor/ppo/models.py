@@ -1,0 +1,105 @@
+"""Actor-critic models of appendix A.8, each with a main actor, an auxiliary actor and a critic.
+
+Both models share one interface so that the PPO loop does not care which task it trains:
+
+- ``initial_state(batch)`` -> recurrent state (a tensor, possibly empty);
+- ``step(obs, state, starts)`` -> ``(logits, aux_logits, value, state)`` for one time step,
+  ``obs`` (B,) int64, ``starts`` (B,) bool marks the first step of an episode (state reset);
+- ``unroll(obs, starts, state)`` -> ``(logits, aux_logits, value)`` of shapes (T, B, A) and (T, B)
+  for a rollout ``obs`` (T, B) started from ``state``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+__all__ = ["OneHotLinearActorCritic", "LSTMActorCritic", "build_model"]
+
+
+class OneHotLinearActorCritic(nn.Module):
+    """2D-Lighthouse model: main actor, auxiliary actor and critic, each linear in the one-hot obs.
+
+    The observation is the one-hot vector of ``obs_size`` features; ``Linear(onehot(k))`` is
+    column ``k`` of the weight plus the bias, so each head is stored as an (obs_size, out) table
+    plus a bias and applied by indexing. This is exactly the paper's linear model, without
+    materialising 6400-wide one-hot vectors.
+    """
+
+    def __init__(self, obs_size: int, num_actions: int) -> None:
+        super().__init__()
+        self.num_actions = num_actions
+        self.actor = nn.Embedding(obs_size, num_actions)
+        self.aux_actor = nn.Embedding(obs_size, num_actions)
+        self.critic = nn.Embedding(obs_size, 1)
+        self.actor_bias = nn.Parameter(torch.zeros(num_actions))
+        self.aux_bias = nn.Parameter(torch.zeros(num_actions))
+        self.critic_bias = nn.Parameter(torch.zeros(1))
+        for table in (self.actor, self.aux_actor, self.critic):
+            nn.init.zeros_(table.weight)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return torch.zeros(batch, 0)
+
+    def heads(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return (
+            self.actor(obs) + self.actor_bias,
+            self.aux_actor(obs) + self.aux_bias,
+            (self.critic(obs) + self.critic_bias).squeeze(-1),
+        )
+
+    def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
+        return (*self.heads(obs), state)
+
+    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
+        return self.heads(obs)
+
+
+class LSTMActorCritic(nn.Module):
+    """PoisonedDoors model: Embedding(4, 128) -> LSTM(128) -> main actor, aux actor, critic (linear)."""
+
+    def __init__(self, obs_size: int, num_actions: int, hidden: int = 128) -> None:
+        super().__init__()
+        self.num_actions = num_actions
+        self.hidden = hidden
+        self.embed = nn.Embedding(obs_size, hidden)
+        self.cell = nn.LSTMCell(hidden, hidden)
+        self.actor = nn.Linear(hidden, num_actions)
+        self.aux_actor = nn.Linear(hidden, num_actions)
+        self.critic = nn.Linear(hidden, 1)
+        for head, gain in ((self.actor, 0.01), (self.aux_actor, 0.01), (self.critic, 1.0)):
+            nn.init.orthogonal_(head.weight, gain)
+            nn.init.zeros_(head.bias)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        """(B, 2 * hidden): the LSTM's h and c side by side."""
+        return torch.zeros(batch, 2 * self.hidden)
+
+    def _cell(self, x: torch.Tensor, state: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
+        keep = (~starts).float().unsqueeze(-1)
+        h, c = (state * keep).split(self.hidden, dim=-1)
+        h, c = self.cell(x, (h, c))
+        return torch.cat([h, c], dim=-1)
+
+    def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
+        state = self._cell(self.embed(obs), state, starts)
+        h = state[:, : self.hidden]
+        return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1), state
+
+    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
+        x = self.embed(obs)  # (T, B, H)
+        hs = []
+        for t in range(obs.shape[0]):
+            state = self._cell(x[t], state, starts[t])
+            hs.append(state[:, : self.hidden])
+        h = torch.stack(hs)
+        return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
+
+
+def build_model(task: str, obs_size: int, num_actions: int) -> nn.Module:
+    """The appendix A.8 model of ``task`` ('lighthouse' or 'poisoned_doors')."""
+    if task == "lighthouse":
+        return OneHotLinearActorCritic(obs_size, num_actions)
+    if task == "poisoned_doors":
+        return LSTMActorCritic(obs_size, num_actions)
+    raise ValueError(f"unknown task {task!r}; allowed: lighthouse, poisoned_doors")
