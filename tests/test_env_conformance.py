@@ -64,7 +64,7 @@ def test_matches_mpe2_simple_spread(N: int, local_ratio: float) -> None:
     assert obs_len == 4 * N + 2
     collision_steps = 0
     steps = 0
-    seeds = range(8) if (N, local_ratio) == (3, 0.5) else range(3)
+    seeds = range(20) if (N, local_ratio) == (3, 0.5) else range(4)
     for seed in seeds:
         rng = np.random.default_rng(1000 + seed)
         kind = "random" if seed % 2 == 0 else "chasing"

@@ -8,6 +8,7 @@ for one episode and saves it.
 
 from __future__ import annotations
 
+import argparse
 import math
 from pathlib import Path
 from typing import Callable, Sequence
@@ -156,3 +157,64 @@ def record_episode(
         total += float(rewards.sum())
         frames.append(renderer.draw(core, title=f"t = {core.t}   return = {total:.1f}"))
     return save_animation(frames, path, fps=fps), total
+
+
+def _visibility_arg(text: str) -> float:
+    """argparse type: a positive number or inf."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive number or inf, got {text!r}") from None
+    if math.isnan(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number or inf, got {text!r}")
+    return value
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``coopnav-render``: run one CoopNav episode with a random policy and write it as GIF/MP4."""
+    from coopnav_advisor.envs.core import PHYSICS, REWARDS
+
+    parser = argparse.ArgumentParser(
+        prog="coopnav-render",
+        description="Render one episode of limited-visibility CoopNav (agents act uniformly at "
+        "random) to a GIF or MP4, with each agent's visibility circle, and print its return.",
+    )
+    parser.add_argument("--visibility", type=_visibility_arg, default=1.6,
+                        help="visibility radius: a positive number, or inf for full observation (default 1.6)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episode and of the random actions (default 0)")
+    parser.add_argument("--out", type=Path, default=Path("episode.gif"),
+                        help="output file, .gif (pillow) or .mp4 (needs ffmpeg) (default episode.gif)")
+    parser.add_argument("--physics", choices=PHYSICS, default="mpe",
+                        help="integration order: the original MPE's (default) or mpe2's")
+    parser.add_argument("--reward", choices=REWARDS, default="paper", help="reward definition (default paper)")
+    parser.add_argument("--N", type=int, default=3, help="agents and landmarks (default 3)")
+    parser.add_argument("--max-cycles", type=int, default=25, help="episode length in steps (default 25)")
+    parser.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
+    args = parser.parse_args(argv)
+
+    suffix = args.out.suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        parser.error(f"--out must end in .gif or .mp4, got {str(args.out)!r}")
+    if suffix == ".mp4":
+        import matplotlib.animation as animation
+
+        if not animation.writers.is_available("ffmpeg"):
+            parser.error("--out .mp4 needs ffmpeg on PATH (e.g. apt-get install ffmpeg); use a .gif")
+    if args.fps < 1:
+        parser.error(f"--fps must be a positive integer, got {args.fps}")
+    try:
+        path, episode_return = record_episode(
+            None, args.out, visibility=args.visibility, seed=args.seed, fps=args.fps,
+            N=args.N, physics=args.physics, reward=args.reward, max_cycles=args.max_cycles,
+        )
+    except ValueError as error:  # a bad --N or --max-cycles, named by the env's own message
+        parser.error(str(error))
+    print(f"wrote {path} ({args.max_cycles + 1} frames, N={args.N}, visibility={args.visibility:g}, "
+          f"physics={args.physics}, seed={args.seed})")
+    print(f"episode return (random policy, reward={args.reward}, summed over {args.max_cycles} steps "
+          f"and {args.N} agents): {episode_return:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
