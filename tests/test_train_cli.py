@@ -109,3 +109,22 @@ def test_bad_inputs_are_clear_errors_and_leave_no_run(tmp_path, capsys):
 
     with pytest.raises(CheckpointError, match="does not exist"):
         load_actor(tmp_path / "missing.pt")
+
+
+def test_plot_makes_a_png_from_two_runs_and_refuses_an_empty_folder(tmp_path, capsys):
+    from coopnav_advisor.plotting import main as plot_main
+
+    for seed in (0, 1):
+        train_main(["--method", "rl", "--seed", str(seed), "--out", str(tmp_path / "runs" / f"rl{seed}"), *TINY])
+    figure = tmp_path / "curves.png"
+    assert plot_main([str(tmp_path / "runs"), "--out", str(figure), "--table"]) == 0
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = capsys.readouterr().out
+    assert "rl" in table and "    2  " in table  # one group of two seeds
+
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit) as exit_info:
+        plot_main([str(tmp_path / "empty"), "--out", str(tmp_path / "x.png")])
+    assert exit_info.value.code == 2
+    assert "no runs found" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()

@@ -1,0 +1,180 @@
+"""Learning curves of CoopNav runs: reward against environment steps, as the paper's Fig. A.6.
+
+Runs are found from their ``config.json`` + ``metrics.csv`` and grouped by (visibility, method);
+each group is drawn as the mean over its seeds with a band of one standard deviation, and the
+teacher's level as a dashed line. Runs of different lengths are compared on the steps they share.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+METHOD_LABELS = {"advisor": "ADVISOR", "dagger": "DAgger (IL)", "bc_rl_static": "IL+RL static",
+                 "rl": "RL (MADDPG+PIC)"}
+METHOD_ORDER = ["advisor", "dagger", "bc_rl_static", "rl"]
+METHOD_COLORS = {"advisor": "#c44e52", "dagger": "#4c72b0", "bc_rl_static": "#55a868", "rl": "#8c8c8c"}
+
+
+@dataclass
+class Run:
+    path: Path
+    method: str
+    visibility: float
+    seed: int
+    steps: np.ndarray
+    returns: np.ndarray
+
+
+@dataclass
+class Group:
+    method: str
+    visibility: float
+    runs: list[Run]
+
+    def curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Steps shared by every run, and the mean and std over runs at those steps."""
+        shared = sorted(set.intersection(*(set(r.steps.tolist()) for r in self.runs)))
+        table = np.array([[r.returns[list(r.steps).index(s)] for s in shared] for r in self.runs])
+        return np.array(shared), table.mean(axis=0), table.std(axis=0)
+
+    def value_at(self, step: int) -> tuple[float, float] | None:
+        """Mean and std over runs of the last evaluation at or before ``step``."""
+        values = []
+        for run in self.runs:
+            before = run.returns[run.steps <= step]
+            if len(before) == 0:
+                return None
+            values.append(before[-1])
+        return float(np.mean(values)), float(np.std(values))
+
+
+def find_runs(paths: list[str | Path]) -> list[Run]:
+    """Every run under ``paths`` (each a run directory or a folder of them)."""
+    runs = []
+    for given in paths:
+        given = Path(given)
+        if not given.exists():
+            raise FileNotFoundError(f"{str(given)!r} does not exist")
+        candidates = [given] if (given / "metrics.csv").is_file() else sorted(
+            p.parent for p in given.rglob("metrics.csv"))
+        for run_dir in candidates:
+            run = _load_run(run_dir)
+            if run is not None:
+                runs.append(run)
+    if not runs:
+        raise ValueError(
+            f"no runs found under {', '.join(map(str, paths))}: a run directory holds config.json and "
+            "metrics.csv (as coopnav-train writes them)"
+        )
+    return runs
+
+
+def _load_run(run_dir: Path) -> Run | None:
+    config_path = run_dir / "config.json"
+    if not config_path.is_file():
+        return None
+    config = json.loads(config_path.read_text())
+    if "method" not in config or "visibility" not in config:
+        return None  # not a CoopNav run (e.g. a grid-task run)
+    with open(run_dir / "metrics.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("return_mean")]
+    if not rows:
+        return None
+    return Run(run_dir, config["method"], float(config["visibility"]), int(config.get("seed", 0)),
+               np.array([int(r["step"]) for r in rows]), np.array([float(r["return_mean"]) for r in rows]))
+
+
+def group_runs(runs: list[Run]) -> list[Group]:
+    groups: dict[tuple[float, str], list[Run]] = defaultdict(list)
+    for run in runs:
+        groups[(run.visibility, run.method)].append(run)
+    order = {m: i for i, m in enumerate(METHOD_ORDER)}
+    keys = sorted(groups, key=lambda k: (k[0], order.get(k[1], len(order)), k[1]))
+    return [Group(method, vis, sorted(groups[(vis, method)], key=lambda r: r.seed)) for vis, method in keys]
+
+
+def teacher_level(teacher: str | Path | None = None) -> float | None:
+    """The teacher's evaluated return, read from its card (the shipped teacher by default)."""
+    from coopnav_advisor.teachers import shipped_teacher_path
+
+    path = Path(teacher) if teacher is not None else shipped_teacher_path()
+    card = path.with_suffix(".json")
+    if not card.is_file():
+        return None
+    evaluation = json.loads(card.read_text()).get("evaluation", {})
+    return evaluation.get("return_mean")
+
+
+def plot_groups(groups: list[Group], out: str | Path, teacher_return: float | None = None,
+                title: str | None = None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    visibilities = sorted({g.visibility for g in groups})
+    fig, axes = plt.subplots(1, len(visibilities), figsize=(5.5 * len(visibilities), 4.2), squeeze=False)
+    for ax, vis in zip(axes[0], visibilities):
+        for group in (g for g in groups if g.visibility == vis):
+            steps, mean, std = group.curve()
+            color = METHOD_COLORS.get(group.method)
+            label = f"{METHOD_LABELS.get(group.method, group.method)} (n={len(group.runs)})"
+            ax.plot(steps / 1e6, mean, color=color, label=label, lw=1.8)
+            ax.fill_between(steps / 1e6, mean - std, mean + std, color=color, alpha=0.18, lw=0)
+        if teacher_return is not None:
+            ax.axhline(teacher_return, color="black", ls="--", lw=1.2,
+                       label=f"teacher, full visibility ({teacher_return:.0f})")
+        vis_label = "full" if math.isinf(vis) else f"{vis:g}"
+        ax.set_title(title or f"CoopNav, visibility {vis_label}")
+        ax.set_xlabel("environment steps (millions)")
+        ax.set_ylabel("mean episode return (paper units)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def summary_table(groups: list[Group], early_step: int = 200_000) -> str:
+    """Per (visibility, method): seeds, final mean return, and the return at ``early_step``."""
+    lines = [f"{'visibility':>10}  {'method':<14} {'seeds':>5}  {'final':>16}  {'at %.1fM' % (early_step / 1e6):>16}  final step"]
+    for g in groups:
+        final_step = min(int(r.steps[-1]) for r in g.runs)
+        final = g.value_at(final_step)
+        early = g.value_at(early_step)
+        fmt = lambda v: "n/a" if v is None else f"{v[0]:8.1f} ± {v[1]:5.1f}"
+        vis = "inf" if math.isinf(g.visibility) else f"{g.visibility:g}"
+        lines.append(f"{vis:>10}  {g.method:<14} {len(g.runs):>5}  {fmt(final):>16}  {fmt(early):>16}  {final_step}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="coopnav-plot",
+                                     description="Plot CoopNav learning curves (reward vs environment steps).")
+    parser.add_argument("runs", nargs="+", help="run directories, or folders holding them")
+    parser.add_argument("--out", default="coopnav_curves.png", help="figure path (.png, .pdf, .svg)")
+    parser.add_argument("--table", action="store_true", help="also print final and 0.2M-step returns")
+    parser.add_argument("--teacher", default=None, help="teacher checkpoint whose card gives the dashed level")
+    parser.add_argument("--early-step", type=int, default=200_000)
+    args = parser.parse_args(argv)
+    try:
+        groups = group_runs(find_runs(args.runs))
+    except (ValueError, FileNotFoundError) as err:
+        parser.exit(2, f"coopnav-plot: error: {err}\n")
+    out = plot_groups(groups, args.out, teacher_level(args.teacher))
+    print(f"figure written to {out}")
+    if args.table:
+        print(summary_table(groups, args.early_step))
+    return 0
