@@ -158,11 +158,21 @@ class BatchedLighthouse:
         dist = np.abs(self.pos[:, None, :] - self.corners[None]).max(-1)
         np.minimum(self.closest, dist, out=self.closest)
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        """Start new episodes everywhere; returns observation indices (num_envs,)."""
+    def reset(self, seed: int | None = None, goals: np.ndarray | None = None) -> np.ndarray:
+        """Start new episodes everywhere; returns observation indices (num_envs,).
+
+        ``goals`` (num_envs,) in 0..3 fixes the goal corners of these episodes (balanced evaluation).
+        """
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        return self.reset_done(np.ones(self.num_envs, dtype=bool))
+        obs = self.reset_done(np.ones(self.num_envs, dtype=bool))
+        if goals is not None:
+            goals = np.asarray(goals, dtype=np.int64)
+            if goals.shape != (self.num_envs,) or ((goals < 0) | (goals > 3)).any():
+                raise ValueError(f"goals must have shape ({self.num_envs},) with values in 0..3, got {goals}")
+            self.goal[:] = goals
+            obs = obs_index(self.observation_tuples(self.view_radius))
+        return obs
 
     def reset_done(self, done: np.ndarray) -> np.ndarray:
         """Start new episodes where ``done``; returns all current observation indices."""
@@ -223,10 +233,7 @@ def expert_mean_episode_length(
 ) -> float:
     """Exact mean episode length of the (deterministic) teacher over the four goal corners."""
     env = BatchedLighthouse(4, world_radius, expert_view_radius, expert_view_radius, max_steps)
-    env.reset()
-    env.goal[:] = np.arange(4)
-    env.closest[:] = np.iinfo(np.int64).max
-    env._update_seen()
+    env.reset(goals=np.arange(4))
     lengths = np.zeros(4, dtype=np.int64)
     alive = np.ones(4, dtype=bool)
     while alive.any():

@@ -118,11 +118,20 @@ class BatchedPoisonedDoors:
         self.good_door = np.ones(n, dtype=np.int64)
         self.t = np.zeros(n, dtype=np.int64)
 
-    def reset(self, seed: int | None = None) -> np.ndarray:
-        """Start new episodes in every environment; returns observations (num_envs,) int64."""
+    def reset(self, seed: int | None = None, goals: np.ndarray | None = None) -> np.ndarray:
+        """Start new episodes in every environment; returns observations (num_envs,) int64.
+
+        ``goals`` (num_envs,) in 1..3 fixes the good doors of these episodes (balanced evaluation).
+        """
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        return self.reset_done(np.ones(self.num_envs, dtype=bool))
+        obs = self.reset_done(np.ones(self.num_envs, dtype=bool))
+        if goals is not None:
+            goals = np.asarray(goals, dtype=np.int64)
+            if goals.shape != (self.num_envs,) or ((goals < 1) | (goals >= NUM_DOORS)).any():
+                raise ValueError(f"goals must have shape ({self.num_envs},) with values in 1..3, got {goals}")
+            self.good_door[:] = goals
+        return obs
 
     def reset_done(self, done: np.ndarray) -> np.ndarray:
         """Start new episodes where ``done``; returns all current observations."""

@@ -41,13 +41,15 @@ def _sample(logits: torch.Tensor) -> torch.Tensor:
 def evaluate(
     model: nn.Module, task: str, env_kwargs: dict, episodes: int, seed: int, deterministic: bool = False
 ) -> dict[str, float]:
-    """Run ``episodes`` episodes of the main policy (one per parallel env); mean return and length.
+    """Run ``episodes`` episodes of the main policy (one per parallel env, goals balanced).
 
     ``success_rate`` is the fraction of episodes ending at the goal (lighthouse) or with a positive
     reward (poisoned_doors: the good door or the code door).
     """
     env = make_batched(task, episodes, seed=seed, **env_kwargs)
-    obs = torch.from_numpy(env.reset())
+    # balanced goals (each corner / good door equally often) to cut the evaluation's variance
+    goals = np.arange(episodes) % 4 if task == "lighthouse" else 1 + np.arange(episodes) % 3
+    obs = torch.from_numpy(env.reset(goals=goals))
     state = model.initial_state(episodes)
     starts = torch.ones(episodes, dtype=torch.bool)
     alive = np.ones(episodes, dtype=bool)
