@@ -163,18 +163,14 @@ class CoopNavParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("the episode is over: call reset() before step()")
         agents = self.agents
-        try:  # the common case in one conversion; anything unusual is diagnosed below
+        try:  # the common case costs one conversion; the core checks the shape and NaN
             batch = np.array([actions[agent] for agent in agents], dtype=np.float64)
+            if len(actions) != len(agents):
+                raise KeyError("actions has keys that are not agents")
+            obs, teacher_obs, rewards, done, info = self.core.step(batch[None])
         except (KeyError, TypeError, ValueError):
-            batch = None
-        if (
-            batch is None
-            or batch.shape != (len(agents), ACTION_DIM)
-            or len(actions) != len(agents)
-            or np.isnan(batch.min())
-        ):
-            self._raise_action_error(actions)
-        obs, teacher_obs, rewards, done, info = self.core.step(batch[None])
+            self._raise_action_error(actions)  # names the agent and what is allowed ...
+            raise  # ... or, if the actions are fine, the original error
         done_now = bool(done[0])
         landmark_distance = float(info["landmark_distance"][0])
         covered = int(info["covered"][0])
@@ -198,7 +194,7 @@ class CoopNavParallelEnv(ParallelEnv):
         return observations, reward_dict, terminations, truncations, infos
 
     def _raise_action_error(self, actions: dict[str, np.ndarray]) -> None:
-        """Raise the error that names what is wrong with ``actions`` (the slow path of step)."""
+        """Raise the error that names what is wrong with ``actions``; return if nothing is."""
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
         missing = [agent for agent in self.agents if agent not in actions]
@@ -221,7 +217,6 @@ class CoopNavParallelEnv(ParallelEnv):
                 )
             if np.isnan(action).any():
                 raise ValueError(f"actions[{agent!r}] contains NaN; values must be in [0, 1]")
-        raise AssertionError("unreachable: _raise_action_error found nothing wrong")  # pragma: no cover
 
     def state(self) -> np.ndarray:
         return self.core.state()[0]

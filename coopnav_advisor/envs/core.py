@@ -215,7 +215,7 @@ class BatchedCoopNav:
         pos = self.agent_pos
         delta = pos.take(self._pair_i, axis=1) - pos.take(self._pair_j, axis=1)  # (B, P, 2)
         dist = _norm(delta)[..., None]  # (B, P, 1)
-        penetration = np.logaddexp(0.0, -(dist - COLLISION_DISTANCE) / CONTACT_MARGIN) * CONTACT_MARGIN
+        penetration = np.logaddexp(0.0, (COLLISION_DISTANCE - dist) / CONTACT_MARGIN) * CONTACT_MARGIN
         # Two agents at exactly the same point push with no direction (mpe2 would give NaN).
         pair_force = CONTACT_FORCE * delta / np.maximum(dist, 1e-12) * penetration
         return np.matmul(self._pair_incidence, pair_force)  # (N, P) @ (B, P, 2) -> (B, N, 2)
@@ -285,9 +285,17 @@ class BatchedCoopNav:
         return teacher_obs.reshape(self.num_envs, -1)
 
 
+# numpy's reductions over a short last axis (2 for x/y, N landmarks, N-1 other agents) cost a
+# lot per element, whereas one call has a low fixed cost; whole-array additions of the columns
+# have the opposite profile. Small arrays (few environments) take the reduction, large ones add
+# columns. Both sum left to right, so the results are identical.
+_SMALL = 2048
+
+
 def _sum_last(x: np.ndarray) -> np.ndarray:
-    """``x.sum(axis=-1)`` for a short last axis (N or 2N-1 entries) as whole-array additions,
-    several times faster than numpy's reduction over a tiny axis; booleans are counted."""
+    """``x.sum(axis=-1)`` for a short last axis; booleans are counted (int64)."""
+    if x.size <= _SMALL:
+        return np.add.reduce(x, axis=-1, dtype=np.int64 if x.dtype == bool else None)
     total = x[..., 0].astype(np.int64) if x.dtype == bool else x[..., 0]
     for k in range(1, x.shape[-1]):
         total = total + x[..., k]
@@ -295,7 +303,8 @@ def _sum_last(x: np.ndarray) -> np.ndarray:
 
 
 def _norm(vectors: np.ndarray) -> np.ndarray:
-    """Euclidean norm over the last axis of length 2; as mpe2's sqrt(sum(square)), but cheaper
-    than a reduction over a tiny axis."""
+    """Euclidean norm over a last axis of length 2, as mpe2's ``sqrt(sum(square(v)))``."""
+    if vectors.size <= _SMALL:
+        return np.sqrt(np.add.reduce(vectors * vectors, axis=-1))
     x, y = vectors[..., 0], vectors[..., 1]
     return np.sqrt(x * x + y * y)
