@@ -1,0 +1,256 @@
+"""Rules, observations and experts of the grid tasks (PoisonedDoors, 2D-Lighthouse)."""
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from coopnav_advisor.grid import make_batched
+from coopnav_advisor.grid import lighthouse as lh
+from coopnav_advisor.grid import poisoned_doors as pd
+
+CODE = pd.DEFAULT_CODE
+
+
+# ---------------------------------------------------------------- PoisonedDoors ----------------
+def _pd(n=1, **kw):
+    env = pd.BatchedPoisonedDoors(n, seed=0, **kw)
+    env.reset()
+    return env
+
+
+def test_pd_code_door_pays_one_after_the_whole_code():
+    env = _pd()
+    obs, r, term, trunc, _ = env.step(np.array([3]))
+    assert obs[0] == 1 and r[0] == 0 and not term[0]
+    for k, symbol in enumerate(CODE):
+        obs, r, term, trunc, _ = env.step(np.array([symbol]))
+        if k < len(CODE) - 1:
+            assert obs[0] == 2 and r[0] == 0 and not term[0] and not trunc[0]
+    assert obs[0] == 3 and r[0] == 1.0 and term[0] and not trunc[0]
+    assert env.t[0] == 11
+
+
+@pytest.mark.parametrize("wrong_at", [0, 4, 9])
+@pytest.mark.parametrize("kind", ["symbol", "door"])
+def test_pd_wrong_action_while_entering_code_ends_with_zero(wrong_at, kind):
+    env = _pd()
+    env.step(np.array([3]))
+    for symbol in CODE[:wrong_at]:
+        env.step(np.array([symbol]))
+    bad = (CODE[wrong_at] + 1) % 3 if kind == "symbol" else 5
+    obs, r, term, trunc, _ = env.step(np.array([bad]))
+    assert obs[0] == 3 and r[0] == 0.0 and term[0]
+
+
+def test_pd_other_doors_pay_plus_or_minus_two():
+    env = _pd(300)
+    good = env.good_door.copy()
+    assert set(good) == {1, 2, 3}
+    for door in (1, 2, 3):
+        env.reset(seed=1)
+        good = env.good_door.copy()
+        obs, r, term, _, _ = env.step(np.full(300, 3 + door))
+        assert term.all() and (obs == 3).all()
+        np.testing.assert_array_equal(r, np.where(good == door, 2.0, -2.0))
+
+
+def test_pd_symbols_before_a_door_do_nothing_and_time_limit_truncates():
+    env = _pd(max_steps=11)
+    for t in range(10):
+        obs, r, term, trunc, _ = env.step(np.array([t % 3]))
+        assert obs[0] == 0 and r[0] == 0 and not term[0] and not trunc[0]
+    obs, r, term, trunc, _ = env.step(np.array([0]))
+    assert trunc[0] and not term[0] and r[0] == 0 and obs[0] == 3
+    with pytest.raises(RuntimeError):
+        env.step(np.array([0]))
+    assert env.reset_done(np.array([True]))[0] == 0
+
+
+def test_pd_expert_on_hand_made_states_and_its_return():
+    assert pd.expert_action(np.array([0, 0, 0]), np.zeros(3, int), np.array([1, 2, 3])).tolist() == [4, 5, 6]
+    assert pd.expert_action(np.array([1, 2, 2]), np.array([0, 3, 9]), np.ones(3, int)).tolist() == [
+        CODE[0], CODE[3], CODE[9]]
+    assert pd.expert_action(np.array([3]), np.array([0]), np.array([2])).tolist() == [0]
+    env = _pd(500)
+    actions = env.expert_actions()
+    assert (actions >= 4).all()  # it never takes door 0 or a symbol when choosing
+    _, r, term, _, _ = env.step(actions)
+    assert term.all() and (r == 2.0).all()
+
+
+def test_pd_expert_finishes_the_code_from_student_states():
+    env = _pd(1)
+    env.step(np.array([3]))
+    total = 0.0
+    while env.phase[0] != 3:
+        _, r, _, _, _ = env.step(env.expert_actions())
+        total += r[0]
+    assert total == 1.0
+
+
+def test_pd_bad_arguments_are_clear_errors():
+    with pytest.raises(ValueError, match="code"):
+        pd.BatchedPoisonedDoors(2, code=(0, 3))
+    with pytest.raises(ValueError, match="max_steps"):
+        pd.BatchedPoisonedDoors(2, max_steps=5)
+    with pytest.raises(ValueError, match="num_envs"):
+        pd.BatchedPoisonedDoors(0)
+    env = _pd(2)
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.array([7, 0]))
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.array([0]))
+    with pytest.raises(ValueError, match="unknown task"):
+        make_batched("lava", 2)
+
+
+def test_pd_gymnasium_view():
+    env = pd.PoisonedDoorsEnv()
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert obs == 0 and info["expert_action"] == 3 + info["good_door"]
+    obs, r, term, trunc, info = env.step(info["expert_action"])
+    assert (obs, r, term, trunc) == (3, 2.0, True, False)
+    env.reset(seed=3)
+    with pytest.raises(ValueError, match="action"):
+        env.step(9)
+
+
+# ---------------------------------------------------------------- 2D-Lighthouse ----------------
+def _lh(n=1, R=3, i=1, j=None, goal=0, **kw):
+    env = lh.BatchedLighthouse(n, world_radius=R, view_radius=i, expert_view_radius=j, seed=0, **kw)
+    env.reset(goals=np.full(n, goal))
+    return env
+
+
+def _walk(env, actions):
+    out = None
+    for a in actions:
+        out = env.step(np.array([a]))
+    return out
+
+
+def test_lh_encoding_size_and_index_range():
+    assert lh.OBS_SIZE == 4**4 * 5**2 == 6400
+    tuples = np.array([[3, 3, 3, 3, 4, 4], [0, 0, 0, 0, 0, 0]])
+    assert lh.obs_index(tuples).tolist() == [6399, 0]
+    env = lh.BatchedLighthouse(64, world_radius=5, view_radius=2, seed=1)
+    obs = env.reset()
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(300):
+        obs, _, term, trunc, _ = env.step(rng.integers(0, 4, 64))
+        assert ((obs >= 0) & (obs < lh.OBS_SIZE)).all()
+        seen.update(obs.tolist())
+        obs = env.reset_done(term | trunc)
+    assert len(seen) > 50
+
+
+def test_lh_start_view_and_walls():
+    env = _lh(R=3, i=1)
+    assert env.observation_tuples(1)[0].tolist() == [0, 0, 0, 0, 4, 4]
+    # two steps to -x: the view toward both -x corners reaches the x = -R edge
+    _walk(env, [2, 2])
+    t = env.observation_tuples(1)[0]
+    assert t[:4].tolist() == [lh.WALL, lh.WALL, lh.EMPTY, lh.EMPTY]
+    assert t[5] == 2 and t[4] == 4  # last action -x, not on an edge yet (x = -2, R = 3)
+    _walk(env, [2])  # now on the edge x = -R, pushed there by the last action
+    assert env.observation_tuples(1)[0][4] == 2
+    _walk(env, [2])  # bumping into the wall leaves the agent in place
+    assert env.pos[0].tolist() == [-3, 0]
+    _walk(env, [1])  # moving along the edge: border = first edge stood on
+    assert env.observation_tuples(1)[0][4:].tolist() == [2, 1]
+
+
+def test_lh_corner_memory_persists():
+    env = _lh(R=3, i=1, goal=3)  # goal at (+, +); corner 0 (-, -) is a wrong corner
+    _walk(env, [2, 2, 3, 3])  # (-2, -2): corner 0 within distance 1
+    assert env.observation_tuples(1)[0][0] == lh.WRONG_CORNER
+    _walk(env, [1, 1, 1, 1, 0, 0])  # (0, 2): far from corner 0 again
+    t = env.observation_tuples(1)[0]
+    assert t[0] == lh.WRONG_CORNER and t[3] != lh.GOAL
+    # a larger view radius remembers more: from the same history corner 3 is seen at radius 3
+    assert env.observation_tuples(3)[0][3] == lh.GOAL
+
+
+def test_lh_rewards_goal_and_time_limit():
+    env = _lh(R=2, i=1, goal=3, max_steps=50)
+    _, r, term, trunc, _ = _walk(env, [0])
+    assert r[0] == pytest.approx(-0.01) and not term[0]
+    _, r, term, trunc, _ = _walk(env, [0, 1, 1])
+    assert r[0] == pytest.approx(0.99) and term[0] and not trunc[0]
+    env = _lh(R=2, i=1, goal=3, max_steps=5)
+    for k in range(5):
+        _, r, term, trunc, _ = env.step(np.array([2]))
+    assert trunc[0] and not term[0] and r[0] == pytest.approx(-1.0)
+    # a wrong corner does not end the episode
+    env = _lh(R=2, i=1, goal=3)
+    _, r, term, _, _ = _walk(env, [2, 2, 3, 3])
+    assert env.pos[0].tolist() == [-2, -2] and not term[0] and r[0] == pytest.approx(-0.01)
+
+
+def test_lh_expert_on_hand_made_tuples():
+    E, G, W, X = lh.EMPTY, lh.GOAL, lh.WRONG_CORNER, lh.WALL
+    cases = [
+        ([E, E, E, G, 4, 4], 0),  # goal at (+, +): +x first
+        ([E, E, E, G, 0, 0], 1),  # standing on x = R: +y
+        ([G, X, E, E, 3, 3], 2),  # goal at (-, -), on y = -R: -x
+        ([E, E, E, E, 4, 4], 2),  # nothing seen: go for corner (-, -), x first
+        ([X, X, E, E, 2, 2], 3),  # on x = -R: follow the wall toward (-, -)
+        ([W, X, E, E, 2, 3], 1),  # (-, -) wrong: next corner is (-, +), up the wall
+        ([W, W, E, E, 2, 1], 0),  # (-, -), (-, +) wrong: head for (+, +)
+        ([W, W, E, W, 0, 0], 3),  # three wrong: the goal must be (+, -)
+    ]
+    tuples = np.array([c[0] for c in cases])
+    assert lh.expert_action(tuples).tolist() == [c[1] for c in cases]
+
+
+def test_lh_expert_episode_lengths():
+    # j = 1, R = 15 by hand: goal (-,-) 30 steps; (-,+) 29 + 29 = 58; (+,+) 57 + 31 = 88;
+    # (+,-) 86 + 30 = 116 -> mean 73.
+    assert lh.expert_mean_episode_length(15, 1) == 73.0
+    assert lh.expert_mean_episode_length(15, 15) == 30.0  # sees all corners: straight to the goal
+    lengths = [lh.expert_mean_episode_length(15, j) for j in (1, 5, 9, 13, 15)]
+    assert lengths == sorted(lengths, reverse=True)
+    for R in (2, 5):
+        assert lh.expert_mean_episode_length(R, R) == 2 * R
+
+
+def test_lh_teacher_uses_its_own_view():
+    env = _lh(R=15, i=1, j=15, goal=3)
+    assert env.expert_actions()[0] == 0  # sees the goal at (+, +) from the centre
+    assert lh.expert_action(env.observation_tuples(1))[0] == 2  # an f^1 teacher would go -x
+    env.reset(goals=np.array([0]))
+    assert env.expert_actions()[0] == 2
+
+
+def test_lh_bad_arguments_are_clear_errors():
+    with pytest.raises(ValueError, match="view_radius"):
+        lh.BatchedLighthouse(2, view_radius=0)
+    with pytest.raises(ValueError, match="world_radius"):
+        lh.BatchedLighthouse(2, world_radius=-1)
+    with pytest.raises(ValueError, match="expert_view_radius"):
+        lh.BatchedLighthouse(2, expert_view_radius=0)
+    env = _lh(2)
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.array([4, 0]))
+    with pytest.raises(ValueError, match="goals"):
+        env.reset(goals=np.array([0, 5]))
+
+
+def test_lh_gymnasium_view():
+    env = lh.LighthouseEnv(world_radius=4, view_radius=2)
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (6400,) and obs.sum() == 1.0
+    assert obs[lh.obs_index(info["obs_tuple"])] == 1.0
+    total, done = 0.0, False
+    while not done:
+        obs, r, term, trunc, info = env.step(info["expert_action"])
+        total += r
+        done = term or trunc
+    assert term and total > 0
+    view = lh.LighthouseEnv(world_radius=2, render_mode="ansi")
+    view.reset(seed=0)
+    text = view.render()
+    assert text.count("A") == 1 and text.count("G") == 1 and len(text.splitlines()) == 5
