@@ -31,19 +31,19 @@ class MLPCritic(nn.Module):
 class GraphConv(nn.Module):
     """One graph convolution on the fully connected agent graph.
 
-    ``h_i' = relu(W_self h_i + W_other mean_{j != i} h_j + b)``: every agent is updated by the same
-    weights from itself and the mean of the others, so permuting agents permutes the outputs.
-    Both linear maps are one fused matrix product on ``[h_i, mean_others_i]``.
+    ``h_i' = relu(W_self h_i + W_pool mean_j h_j + b)``: every agent is updated by the same
+    weights from itself and the mean over agents, so permuting agents permutes the outputs. (The
+    mean over the others, ``(sum - h_i) / (n - 1)``, is the same family of functions with
+    re-mixed weights; pooling first lets ``W_pool`` act on one row per sample, not one per agent.)
     """
 
     def __init__(self, in_dim: int, out_dim: int) -> None:
         super().__init__()
-        self.linear = nn.Linear(2 * in_dim, out_dim)
+        self.self_linear = nn.Linear(in_dim, out_dim)
+        self.pool_linear = nn.Linear(in_dim, out_dim, bias=False)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        n = h.shape[-2]
-        others_mean = (h.sum(dim=-2, keepdim=True) - h) / (n - 1)
-        return torch.relu(self.linear(torch.cat([h, others_mean], dim=-1)))
+        return torch.relu(self.self_linear(h) + self.pool_linear(h.mean(dim=-2, keepdim=True)))
 
 
 class PICCritic(nn.Module):

@@ -60,8 +60,7 @@ class LearnerSettings:
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """``target <- (1 - tau) * target + tau * source``, parameter by parameter."""
     with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters()):
-            t.lerp_(s, tau)
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
 class MADDPGLearner:
@@ -77,10 +76,11 @@ class MADDPGLearner:
         self.num_agents = num_agents
         self.actor = Actor(obs_dim, settings.hidden, aux_head=settings.method == "advisor")
         self.actor_target = copy.deepcopy(self.actor)
-        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=settings.lr)
+        # foreach: one fused kernel per step instead of one per parameter (small nets, CPU).
+        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=settings.lr, foreach=True)
         self.critic = make_critic(settings.critic, num_agents, obs_dim, 5, settings.hidden, settings.pool)
         self.critic_target = copy.deepcopy(self.critic)
-        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=settings.lr)
+        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=settings.lr, foreach=True)
         for net in (self.actor_target, self.critic_target):
             net.requires_grad_(False)
         self.schedulers = []
@@ -118,7 +118,8 @@ class MADDPGLearner:
         loss, target = self.critic_loss(batch)
         self.critic_optim.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.critic.parameters(), self.settings.grad_clip)
+        grad_norm = nn.utils.clip_grad_norm_(self.critic.parameters(), self.settings.grad_clip,
+                                             foreach=True)
         self.critic_optim.step()
         return {"critic_loss": loss.item(), "critic_grad_norm": grad_norm.item(),
                 "td_target": target.mean().item()}
@@ -173,7 +174,8 @@ class MADDPGLearner:
         loss, stats = self.actor_loss(batch)
         self.actor_optim.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.actor.parameters(), self.settings.grad_clip)
+        grad_norm = nn.utils.clip_grad_norm_(self.actor.parameters(), self.settings.grad_clip,
+                                             foreach=True)
         self.actor_optim.step()
         stats["actor_grad_norm"] = grad_norm.item()
         return stats
