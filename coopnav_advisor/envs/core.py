@@ -157,6 +157,7 @@ class BatchedCoopNav:
         self._observed = np.array(
             [list(range(n)) + [n + k for k in range(n) if k != i] for i in range(n)], dtype=np.intp
         )
+        self._observer = np.repeat(np.arange(n, 2 * n)[:, None], 2 * n - 1, axis=1)  # agent i itself
 
     # ------------------------------------------------------------------ episode control
     def reset(self, seed: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -203,12 +204,15 @@ class BatchedCoopNav:
             raise ValueError(f"actions must have shape {expected} (num_envs, N, 5), got {actions.shape}")
         if np.isnan(actions.min()):  # min propagates NaN: one cheap reduction over the batch
             raise ValueError("actions contain NaN; each action is a 5-vector in [0, 1]")
-        return np.minimum(np.maximum(actions, 0.0), 1.0)  # clip to [0, 1] (cheaper than np.clip)
+        clipped = np.maximum(actions, 0.0)  # clip to [0, 1], cheaper than np.clip
+        return np.minimum(clipped, 1.0, out=clipped)
 
     @staticmethod
     def _action_force(actions: np.ndarray) -> np.ndarray:
         # [no-op, -x, +x, -y, +y] -> force (+x - -x, +y - -y), as mpe2's continuous actions.
-        return (actions[..., 2::2] - actions[..., 1:4:2]) * ACTION_SENSITIVITY
+        force = actions[..., 2::2] - actions[..., 1:4:2]
+        force *= ACTION_SENSITIVITY
+        return force
 
     def _contact_force(self) -> np.ndarray:
         """Softplus contact force between every pair of agents (landmarks do not collide)."""
@@ -228,7 +232,9 @@ class BatchedCoopNav:
         Computed once per state and shared by the rewards, statistics and observations.
         """
         entities = np.concatenate([self.landmark_pos, self.agent_pos], axis=1)  # (B, 2N, 2)
-        relative = entities.take(self._observed, axis=1) - self.agent_pos[:, :, None, :]
+        # In place, on same-shaped operands: large fresh temporaries are what costs here.
+        relative = entities.take(self._observed, axis=1)
+        relative -= entities.take(self._observer, axis=1)
         return relative, _norm(relative)
 
     def _rewards_and_stats(self, dist: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -273,8 +279,8 @@ class BatchedCoopNav:
         visible = dist < visibility  # (B, N, 2N-1)
         obs = np.empty((B, n, self.obs_dim), dtype=np.float32)
         obs[..., :4] = teacher_obs[..., :4]
-        seen = obs[..., 4 : 4 + 2 * m].reshape(B, n, m, 2)  # a view into obs
-        np.multiply(teacher_obs[..., 4:].reshape(B, n, m, 2), visible[..., None], out=seen)
+        # mask x and y of each entity; repeating the mask avoids broadcasting over a length-2 axis
+        np.multiply(teacher_obs[..., 4:], np.repeat(visible, 2, axis=-1), out=obs[..., 4 : 4 + 2 * m])
         if self.config.visibility_flags:
             obs[..., 4 + 2 * m :] = visible
         return obs, teacher_obs
@@ -307,4 +313,6 @@ def _norm(vectors: np.ndarray) -> np.ndarray:
     if vectors.size <= _SMALL:
         return np.sqrt(np.add.reduce(vectors * vectors, axis=-1))
     x, y = vectors[..., 0], vectors[..., 1]
-    return np.sqrt(x * x + y * y)
+    squared = x * x
+    squared += y * y
+    return np.sqrt(squared, out=squared)
