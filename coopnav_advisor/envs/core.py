@@ -239,18 +239,17 @@ class BatchedCoopNav:
 
     def _rewards_and_stats(self, dist: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         n = self.N
-        # each landmark's nearest agent (B, L), as a running minimum over the agents
-        nearest = dist[:, 0, :n]
-        for agent in range(1, n):
-            nearest = np.minimum(nearest, dist[:, agent, :n])
-        total_distance = _sum_last(nearest)  # (B,)
-        covered = _sum_last(nearest < COVER_DISTANCE)
-        collisions = _sum_last(dist[:, :, n:] < COLLISION_DISTANCE)  # (B, N) other agents within 0.3
+        nearest = _reduce(np.minimum, dist[:, :, :n], axis=1)  # (B, L): each landmark's nearest agent
+        total_distance = _reduce(np.add, nearest)  # (B,)
+        covered = _reduce(np.add, nearest < COVER_DISTANCE, dtype=np.int64)
+        # (B, N): other agents within 0.3 of each agent
+        collisions = _reduce(np.add, dist[:, :, n:] < COLLISION_DISTANCE, dtype=np.int64)
 
         if self.config.reward == "paper":
             # Original MPE, shared: sum over agents of (-distance - collisions counting oneself).
-            shared = -n * total_distance - (_sum_last(collisions) + n)
-            rewards = np.repeat(shared[:, None], n, axis=1)
+            shared = -n * total_distance - (_reduce(np.add, collisions) + n)
+            rewards = np.empty((self.num_envs, n))
+            rewards[:] = shared[:, None]
         else:
             ratio = self.config.local_ratio
             rewards = (1.0 - ratio) * -total_distance[:, None] - ratio * collisions
@@ -280,7 +279,7 @@ class BatchedCoopNav:
         obs = np.empty((B, n, self.obs_dim), dtype=np.float32)
         obs[..., :4] = teacher_obs[..., :4]
         # mask x and y of each entity; repeating the mask avoids broadcasting over a length-2 axis
-        np.multiply(teacher_obs[..., 4:], np.repeat(visible, 2, axis=-1), out=obs[..., 4 : 4 + 2 * m])
+        np.multiply(teacher_obs[..., 4:], visible.repeat(2, axis=-1), out=obs[..., 4 : 4 + 2 * m])
         if self.config.visibility_flags:
             obs[..., 4 + 2 * m :] = visible
         return obs, teacher_obs
@@ -291,28 +290,25 @@ class BatchedCoopNav:
         return teacher_obs.reshape(self.num_envs, -1)
 
 
-# numpy's reductions over a short last axis (2 for x/y, N landmarks, N-1 other agents) cost a
-# lot per element, whereas one call has a low fixed cost; whole-array additions of the columns
-# have the opposite profile. Small arrays (few environments) take the reduction, large ones add
-# columns. Both sum left to right, so the results are identical.
+# numpy's reductions over a short axis (2 for x/y, N agents or landmarks) cost a lot per
+# element, whereas one call has a low fixed cost; whole-array operations on the slices have the
+# opposite profile. Small arrays (few environments) take the reduction, large ones the slices.
+# Both go left to right, so the results are identical.
 _SMALL = 2048
 
 
-def _sum_last(x: np.ndarray) -> np.ndarray:
-    """``x.sum(axis=-1)`` for a short last axis; booleans are counted (int64)."""
+def _reduce(ufunc: np.ufunc, x: np.ndarray, axis: int = -1, dtype=None) -> np.ndarray:
+    """``ufunc.reduce(x, axis)`` for a short axis, fast for any batch size (bools: pass dtype)."""
     if x.size <= _SMALL:
-        return np.add.reduce(x, axis=-1, dtype=np.int64 if x.dtype == bool else None)
-    total = x[..., 0].astype(np.int64) if x.dtype == bool else x[..., 0]
-    for k in range(1, x.shape[-1]):
-        total = total + x[..., k]
+        return ufunc.reduce(x, axis=axis, dtype=dtype)
+    parts = np.moveaxis(x, axis, 0)
+    total = parts[0] if dtype is None else parts[0].astype(dtype)
+    for part in parts[1:]:
+        total = ufunc(total, part, dtype=dtype)
     return total
 
 
 def _norm(vectors: np.ndarray) -> np.ndarray:
     """Euclidean norm over a last axis of length 2, as mpe2's ``sqrt(sum(square(v)))``."""
-    if vectors.size <= _SMALL:
-        return np.sqrt(np.add.reduce(vectors * vectors, axis=-1))
-    x, y = vectors[..., 0], vectors[..., 1]
-    squared = x * x
-    squared += y * y
+    squared = _reduce(np.add, vectors * vectors)
     return np.sqrt(squared, out=squared)
