@@ -179,17 +179,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Render one episode of limited-visibility CoopNav (agents act uniformly at "
         "random) to a GIF or MP4, with each agent's visibility circle, and print its return.",
     )
-    parser.add_argument("--visibility", type=_visibility_arg, default=1.6,
-                        help="visibility radius: a positive number, or inf for full observation (default 1.6)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the episode and of the random actions (default 0)")
-    parser.add_argument("--out", type=Path, default=Path("episode.gif"),
-                        help="output file, .gif (pillow) or .mp4 (needs ffmpeg) (default episode.gif)")
-    parser.add_argument("--physics", choices=PHYSICS, default="mpe",
-                        help="integration order: the original MPE's (default) or mpe2's")
-    parser.add_argument("--reward", choices=REWARDS, default="paper", help="reward definition (default paper)")
-    parser.add_argument("--N", type=int, default=3, help="agents and landmarks (default 3)")
-    parser.add_argument("--max-cycles", type=int, default=25, help="episode length in steps (default 25)")
-    parser.add_argument("--fps", type=int, default=10, help="frames per second (default 10)")
+    add = parser.add_argument
+    add("--visibility", type=_visibility_arg, default=1.6,
+        help="visibility radius: a positive number, or inf for full observation (default 1.6)")
+    add("--seed", type=int, default=0,
+        help="seed of the episode and of the random actions (default 0)")
+    add("--out", type=Path, default=Path("episode.gif"),
+        help="output file, .gif (pillow) or .mp4 (needs ffmpeg) (default episode.gif)")
+    add("--physics", choices=PHYSICS, default="mpe",
+        help="integration order: the original MPE's (default) or mpe2's")
+    add("--reward", choices=REWARDS, default="paper", help="reward definition (default paper)")
+    add("--N", type=int, default=3, help="agents and landmarks (default 3)")
+    add("--max-cycles", type=int, default=25, help="episode length in steps (default 25)")
+    add("--fps", type=int, default=10, help="frames per second (default 10)")
     args = parser.parse_args(argv)
 
     suffix = args.out.suffix.lower()
