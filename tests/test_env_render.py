@@ -113,3 +113,10 @@ def test_coopnav_render_cli_bad_input(argv, message, capsys, tmp_path) -> None:
         rendering.main(argv)
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_aec_env_renders_and_has_state() -> None:
+    aec = coopnav_v0.env(visibility=1.6, render_mode="rgb_array")
+    aec.reset(seed=0)
+    assert aec.render().shape == (400, 400, 3)
+    assert aec.state().shape == (42,)
