@@ -39,18 +39,15 @@ def chasing_actions(obs: np.ndarray, rng: np.random.Generator, noise: float = 0.
 
 
 def episode_actions(kind: str, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """float32 actions on a grid of 2**-12, so that ``a[2] - a[1]`` is exact in float32 too.
+    """float32 actions, as policies and ``action_space.sample()`` give them.
 
-    mpe2 subtracts the float32 action entries in float32, the core in float64. The contact
-    force (softplus with margin 1e-3) is stiff enough to amplify that one-ulp difference
-    chaotically over an episode full of collisions, so the comparison uses actions on which
-    both subtractions are exact; it then tests the dynamics, not float32 rounding.
+    float32 matters: mpe2 subtracts the action entries in float32, and the contact force
+    (softplus with margin 1e-3) is stiff enough to amplify a one-ulp difference there to 1e-4
+    over an episode full of collisions; the core takes the difference in the actions' dtype.
     """
     if kind == "random":
-        actions = rng.uniform(0, 1, (len(obs), 5))
-    else:
-        actions = chasing_actions(obs, rng)
-    return (np.round(actions * 4096) / 4096).astype(np.float32)
+        return rng.uniform(0, 1, (len(obs), 5)).astype(np.float32)
+    return chasing_actions(obs, rng)
 
 
 # ---------------------------------------------------------------------------------- mpe2
@@ -176,7 +173,7 @@ def test_mpe_physics_matches_original_order(visibility: float) -> None:
             full = np.stack([infos[a]["teacher_obs"] for a in agents])
             act = episode_actions(kind, full, rng)
             obs, rew, _, _, infos = ours.step({a: act[i] for i, a in enumerate(agents)})
-            ref.step(act.astype(np.float64))
+            ref.step(act)  # float32, subtracted in float32 as the original code would
             expected_reward = ref.reward()
             for i, agent in enumerate(agents):
                 np.testing.assert_allclose(obs[agent], ref.observation(i), atol=TOL)

@@ -136,3 +136,10 @@ def test_out_of_range_actions_are_clipped_silently(capsys) -> None:
                 assert r1[agent] == r2[agent]
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err == ""
+
+
+def test_batched_non_numeric_actions() -> None:
+    benv = BatchedCoopNav(num_envs=2, seed=0)
+    benv.reset()
+    with pytest.raises(ValueError, match=r"actions must be numbers in \[0, 1\] of shape \(2, 3, 5\)"):
+        benv.step(np.full((2, 3, 5), "up"))

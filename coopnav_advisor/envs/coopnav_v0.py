@@ -164,7 +164,7 @@ class CoopNavParallelEnv(ParallelEnv):
             raise RuntimeError("the episode is over: call reset() before step()")
         agents = self.agents
         try:  # the common case costs one conversion; the core checks the shape and NaN
-            batch = np.array([actions[agent] for agent in agents], dtype=np.float64)
+            batch = np.array([actions[agent] for agent in agents])  # dtype kept: see the core
             if len(actions) != len(agents):
                 raise KeyError("actions has keys that are not agents")
             obs, teacher_obs, rewards, done, info = self.core.step(batch[None])

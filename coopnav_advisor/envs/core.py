@@ -198,8 +198,15 @@ class BatchedCoopNav:
 
     # ------------------------------------------------------------------ physics
     def _validated_actions(self, actions: np.ndarray) -> np.ndarray:
-        actions = np.asarray(actions, dtype=np.float64)
         expected = (self.num_envs, self.N, ACTION_DIM)
+        actions = np.asarray(actions)
+        if actions.dtype != np.float32:  # float32 stays float32: see _action_force
+            try:
+                actions = actions.astype(np.float64, copy=False)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"actions must be numbers in [0, 1] of shape {expected}, got dtype {actions.dtype}"
+                ) from None
         if actions.shape != expected:
             raise ValueError(f"actions must have shape {expected} (num_envs, N, 5), got {actions.shape}")
         if np.isnan(actions.min()):  # min propagates NaN: one cheap reduction over the batch
@@ -210,7 +217,10 @@ class BatchedCoopNav:
     @staticmethod
     def _action_force(actions: np.ndarray) -> np.ndarray:
         # [no-op, -x, +x, -y, +y] -> force (+x - -x, +y - -y), as mpe2's continuous actions.
-        force = actions[..., 2::2] - actions[..., 1:4:2]
+        # The difference is taken in the actions' own dtype, as mpe2 does: for float32 actions
+        # (what policies and action_space.sample() give) the dynamics then match mpe2 to the
+        # last bit, where a float64 difference would differ by an ulp that stiff contacts amplify.
+        force = (actions[..., 2::2] - actions[..., 1:4:2]).astype(np.float64, copy=False)
         force *= ACTION_SENSITIVITY
         return force
 
