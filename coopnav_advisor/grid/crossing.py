@@ -1,0 +1,363 @@
+"""MiniGrid LavaCrossing (LC) and WallCrossing (WC) with Switch and Corrupt-expert variants.
+
+Appendix A.5.3 to A.5.6 of the ADVISOR paper, on Farama's ``minigrid`` ``CrossingEnv`` (built
+directly, so that any size works, registered or not). The agent starts in the top-left corner
+facing east and must reach the goal in the bottom-right corner across ``num_crossings`` rivers of
+lava (LC: stepping on lava ends the episode) or walls (WC: bumping into a wall only wastes time),
+each river with one opening on a path to the goal.
+
+Tasks (``CROSSING_TASKS``; sizes as in the paper)
+    ===================  ========  ====  ==========  ===========
+    task                 obstacle  grid  switch      corrupt N_C
+    ===================  ========  ====  ==========  ===========
+    lc                   lava      S25N10  -         -
+    wc                   wall      S25N10  -         -
+    lc_once_switch       lava      S15N7   once      -
+    wc_once_switch       wall      S25N10  once      -
+    lc_faulty_switch     lava      S9N4    faulty    -
+    wc_faulty_switch     wall      S15N7   faulty    -
+    lc_corrupt           lava      S15N7   -         10
+    wc_corrupt           wall      S25N10  -         15
+    ===================  ========  ====  ==========  ===========
+
+Observation: MiniGrid's egocentric 7x7x3 ``image`` (cell type, colour, state), int64. In the
+switch variants the lights are out until the agent uses the switch: a dark observation carries
+no information, every cell holds ``LIGHTS_OUT`` = (type 11, colour 6, state 3), codes that MiniGrid
+does not use (its types are 0..10, colours 0..5, states 0..2), so that the model's embeddings
+give "dark" its own entries (appendix A.8; the paper's code zeroes the tensor, and MiniGrid's
+zero codes already mean "unseen cell"). ``OBS_VOCAB`` gives each channel's vocabulary size.
+
+Actions: 0 left, 1 right, 2 forward (MiniGrid's codes); the switch variants add 3, switch.
+    - Once switch: after the switch the observation is MiniGrid's for the rest of the episode
+      (including the observation returned by the switch step).
+    - Faulty switch: the switch reveals the observation returned by that one step only; the next
+      step is dark again unless the switch is used again.
+    The switch step is a no-op for the agent (MiniGrid's ``done`` action) and counts as a step.
+
+Rewards and episode ends: MiniGrid's. ``1 - 0.9 * steps / max_steps`` on reaching the goal, else 0;
+the episode terminates at the goal or on lava and is truncated after ``max_steps`` (default
+``4 * size**2``) steps.
+
+Expert (``expert_actions``): a shortest path over (x, y, direction) states, lava and walls
+excluded, from a distance-to-goal table that one backward breadth-first search computes once per
+episode layout (``distance_table``); each action is then read in O(1). It ignores the lights and
+never uses the switch. Corrupt variants: wherever the expert's own distance to the goal is at
+most ``corrupt_within`` (N_C) steps, it acts uniformly at random over the navigation actions.
+
+Arguments of ``BatchedCrossing``
+    num_envs        episodes stepped together
+    obstacle        "lava" or "wall"
+    size            grid size S (odd, >= 5), walls included
+    num_crossings   N, number of rivers
+    switch          None, "once" or "faulty"
+    corrupt_within  None or N_C >= 0
+    max_steps       None (4 * size**2) or a positive integer
+    seed            seeds the per-env layouts and the corrupt expert's randomness
+
+``BatchedCrossing`` steps a list of MiniGrid envs in one loop (the training view, with the same
+interface as the other batched grid cores); ``CrossingTaskEnv`` is the Gymnasium ``Env`` over a
+batch of one, with the expert's action in ``info``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = [
+    "CROSSING_TASKS",
+    "BatchedCrossing",
+    "CrossingTaskEnv",
+    "distance_table",
+    "expert_action_from_table",
+    "LIGHTS_OUT",
+    "OBS_VOCAB",
+    "LEFT",
+    "RIGHT",
+    "FORWARD",
+    "SWITCH",
+]
+
+LEFT, RIGHT, FORWARD, SWITCH = 0, 1, 2, 3
+NUM_NAV_ACTIONS = 3
+_MINIGRID_DONE = 6  # MiniGrid's "done" action: a no-op that counts as a step (used for the switch)
+# MiniGrid's codes (minigrid.core.constants; checked by the tests), kept here so that importing
+# this module (and the task table) does not need minigrid, which is an optional dependency.
+_NUM_TYPES, _NUM_COLORS, _NUM_STATES = 11, 6, 3
+_WALL, _LAVA, _GOAL = 2, 9, 8
+#: The "lights out" code of every cell of a dark observation: one past MiniGrid's largest codes.
+LIGHTS_OUT = (_NUM_TYPES, _NUM_COLORS, _NUM_STATES)
+#: Vocabulary size of the type, colour and state channels (MiniGrid's codes plus lights out).
+OBS_VOCAB = tuple(code + 1 for code in LIGHTS_OUT)
+VIEW = 7
+#: MiniGrid's direction vectors: 0 east (+x), 1 south (+y), 2 west, 3 north.
+_DIR = ((1, 0), (0, 1), (-1, 0), (0, -1))
+UNREACHABLE = np.iinfo(np.int32).max
+
+CROSSING_TASKS: dict[str, dict[str, Any]] = {
+    "lc": dict(obstacle="lava", size=25, num_crossings=10, switch=None, corrupt_within=None),
+    "wc": dict(obstacle="wall", size=25, num_crossings=10, switch=None, corrupt_within=None),
+    "lc_once_switch": dict(obstacle="lava", size=15, num_crossings=7, switch="once", corrupt_within=None),
+    "wc_once_switch": dict(obstacle="wall", size=25, num_crossings=10, switch="once", corrupt_within=None),
+    "lc_faulty_switch": dict(obstacle="lava", size=9, num_crossings=4, switch="faulty", corrupt_within=None),
+    "wc_faulty_switch": dict(obstacle="wall", size=15, num_crossings=7, switch="faulty", corrupt_within=None),
+    "lc_corrupt": dict(obstacle="lava", size=15, num_crossings=7, switch=None, corrupt_within=10),
+    "wc_corrupt": dict(obstacle="wall", size=25, num_crossings=10, switch=None, corrupt_within=15),
+}
+
+
+def distance_table(types: np.ndarray) -> np.ndarray:
+    """Steps to the goal from every (x, y, direction) state of a grid of cell ``types`` (W, H).
+
+    One backward breadth-first search over the state graph (left / right turn in place; forward
+    moves to the next cell unless it is a wall, and lava is never entered), vectorised over whole
+    BFS levels. Goal cells have distance 0; states that cannot reach the goal, and wall or lava
+    cells, hold ``UNREACHABLE``. Returns int32 (W, H, 4).
+    """
+    types = np.asarray(types)
+    free = (types != _WALL) & (types != _LAVA)
+    dist = np.full(types.shape + (4,), UNREACHABLE, dtype=np.int32)
+    frontier = np.repeat((types == _GOAL)[:, :, None], 4, axis=2)
+    dist[frontier] = 0
+    visited = frontier.copy()
+    allowed = free[:, :, None] & (types != _GOAL)[:, :, None]  # the agent never stands on the goal
+    level = 0
+    pred = np.empty_like(frontier)
+    while frontier.any():
+        level += 1
+        # turning: (x, y, d +- 1) -> (x, y, d)
+        np.logical_or(np.roll(frontier, 1, axis=2), np.roll(frontier, -1, axis=2), out=pred)
+        # forward: (x - dx, y - dy, d) -> (x, y, d); frontier cells are always free
+        pred[:-1, :, 0] |= frontier[1:, :, 0]
+        pred[:, :-1, 1] |= frontier[:, 1:, 1]
+        pred[1:, :, 2] |= frontier[:-1, :, 2]
+        pred[:, 1:, 3] |= frontier[:, :-1, 3]
+        frontier = pred & allowed & ~visited
+        dist[frontier] = level
+        visited |= frontier
+    return dist
+
+
+def expert_action_from_table(dist: np.ndarray, types: np.ndarray, x: int, y: int, d: int) -> int:
+    """The shortest-path action at state (x, y, d): the action whose next state is closest to the goal.
+
+    Ties prefer forward, then left, then right. Forward into a wall leaves the state unchanged,
+    forward onto lava is never chosen.
+    """
+    dx, dy = _DIR[d]
+    fx, fy = x + dx, y + dy
+    fwd_type = types[fx, fy]
+    if fwd_type == _LAVA:
+        fwd = UNREACHABLE
+    elif fwd_type == _WALL:
+        fwd = dist[x, y, d]
+    else:
+        fwd = dist[fx, fy, d]
+    left = dist[x, y, (d - 1) % 4]
+    right = dist[x, y, (d + 1) % 4]
+    if fwd <= left and fwd <= right:
+        return FORWARD
+    return LEFT if left <= right else RIGHT
+
+
+class BatchedCrossing:
+    """``num_envs`` MiniGrid crossing episodes stepped together (no automatic reset).
+
+    ``step`` returns the post-step observations; call ``reset_done(done)`` to start new episodes
+    where ``done`` is true. See the module docstring for the rules.
+    """
+
+    observation_shape = (VIEW, VIEW, 3)
+    observation_size = OBS_VOCAB[0]
+
+    def __init__(
+        self,
+        num_envs: int,
+        obstacle: str = "lava",
+        size: int = 9,
+        num_crossings: int = 1,
+        switch: str | None = None,
+        corrupt_within: int | None = None,
+        max_steps: int | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if obstacle not in ("lava", "wall"):
+            raise ValueError(f"obstacle must be 'lava' or 'wall', got {obstacle!r}")
+        if not isinstance(size, (int, np.integer)) or size < 5 or size % 2 == 0:
+            raise ValueError(f"size must be an odd integer >= 5, got {size!r}")
+        max_rivers = 2 * len(range(2, size - 2, 2))
+        if not isinstance(num_crossings, (int, np.integer)) or not 1 <= num_crossings <= max_rivers:
+            raise ValueError(f"num_crossings must be an integer in 1..{max_rivers} for size {size}, got {num_crossings!r}")
+        if switch not in (None, "once", "faulty"):
+            raise ValueError(f"switch must be None, 'once' or 'faulty', got {switch!r}")
+        if corrupt_within is not None and (not isinstance(corrupt_within, (int, np.integer)) or corrupt_within < 0):
+            raise ValueError(f"corrupt_within must be None or an integer >= 0, got {corrupt_within!r}")
+        if max_steps is None:
+            max_steps = 4 * size**2
+        if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
+        self.num_envs = int(num_envs)
+        self.obstacle, self.size, self.num_crossings = obstacle, int(size), int(num_crossings)
+        self.switch, self.corrupt_within, self.max_steps = switch, corrupt_within, int(max_steps)
+        self.num_actions = NUM_NAV_ACTIONS + (1 if switch else 0)
+        from minigrid.envs.crossing import CrossingEnv  # optional dependency: pip install minigrid
+
+        self.envs = [CrossingEnv(size=self.size, num_crossings=self.num_crossings, obstacle_type=obstacle,
+                                 max_steps=self.max_steps) for _ in range(self.num_envs)]
+        self.rng = np.random.default_rng(seed)
+        n = self.num_envs
+        self.lights = np.ones(n, dtype=bool) if switch is None else np.zeros(n, dtype=bool)
+        self._obs = np.zeros((n, VIEW, VIEW, 3), dtype=np.int64)
+        self._dark = np.broadcast_to(np.array(LIGHTS_OUT, dtype=np.int64), (VIEW, VIEW, 3))
+        self._types: list[np.ndarray | None] = [None] * n
+        self._dist: list[np.ndarray | None] = [None] * n
+        self._expert_cache: np.ndarray | None = None
+
+    @classmethod
+    def from_task(cls, task: str, num_envs: int, seed: int | None = None, **kwargs) -> "BatchedCrossing":
+        """The batched env of one of ``CROSSING_TASKS`` (``kwargs`` override, e.g. ``max_steps``)."""
+        if task not in CROSSING_TASKS:
+            raise ValueError(f"unknown crossing task {task!r}; allowed: {', '.join(CROSSING_TASKS)}")
+        return cls(num_envs, seed=seed, **{**CROSSING_TASKS[task], **kwargs})
+
+    # ---- episodes ------------------------------------------------------------------------------
+    def _start(self, i: int, seed: int | None) -> None:
+        obs, _ = self.envs[i].reset(seed=seed)
+        self._types[i] = None
+        self._dist[i] = None
+        if self.switch is None:
+            self._obs[i] = obs["image"]
+        else:
+            self.lights[i] = False
+            self._obs[i] = self._dark
+
+    def reset(self, seed: int | None = None, goals: np.ndarray | None = None) -> np.ndarray:
+        """Start new episodes everywhere; returns observations (num_envs, 7, 7, 3) int64.
+
+        ``seed`` reseeds the layouts (each env gets its own seed drawn from it); ``goals`` must be
+        None (layouts are random; there is no goal to balance).
+        """
+        if goals is not None:
+            raise ValueError("goals must be None for the crossing tasks (the goal is always bottom-right)")
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        seeds = self.rng.integers(0, 2**31 - 1, size=self.num_envs)
+        for i in range(self.num_envs):
+            self._start(i, int(seeds[i]))
+        self._expert_cache = None
+        return self._obs.copy()
+
+    def reset_done(self, done: np.ndarray) -> np.ndarray:
+        """Start new episodes where ``done`` (each env continues its own layout stream); returns all obs."""
+        done = np.asarray(done, dtype=bool)
+        for i in np.flatnonzero(done):
+            self._start(int(i), None)
+        if done.any():
+            self._expert_cache = None
+        return self._obs.copy()
+
+    # ---- expert ----------------------------------------------------------------------------------
+    def grid_types(self, i: int) -> np.ndarray:
+        """Cell types (W, H) of env ``i``'s current layout (MiniGrid codes, agent not drawn)."""
+        if self._types[i] is None:
+            self._types[i] = self.envs[i].grid.encode()[:, :, 0].astype(np.int64)
+        return self._types[i]
+
+    def distances(self, i: int) -> np.ndarray:
+        """The expert's distance-to-goal table of env ``i`` (computed once per episode, lazily)."""
+        if self._dist[i] is None:
+            self._dist[i] = distance_table(self.grid_types(i))
+        return self._dist[i]
+
+    def expert_distance(self) -> np.ndarray:
+        """Each env's shortest-path distance (steps) from the agent's state to the goal, (num_envs,)."""
+        out = np.empty(self.num_envs, dtype=np.int64)
+        for i, env in enumerate(self.envs):
+            (x, y), d = env.agent_pos, env.agent_dir
+            out[i] = self.distances(i)[x, y, d]
+        return out
+
+    def expert_actions(self) -> np.ndarray:
+        """The expert's action in every env's current state, (num_envs,) int64, never the switch.
+
+        Repeated calls without a step in between return the same actions (the corrupt expert's
+        random draws included).
+        """
+        if self._expert_cache is None:
+            out = np.empty(self.num_envs, dtype=np.int64)
+            for i, env in enumerate(self.envs):
+                (x, y), d = env.agent_pos, env.agent_dir
+                dist = self.distances(i)
+                if self.corrupt_within is not None and dist[x, y, d] <= self.corrupt_within:
+                    out[i] = self.rng.integers(NUM_NAV_ACTIONS)
+                else:
+                    out[i] = expert_action_from_table(dist, self._types[i], int(x), int(y), int(d))
+            self._expert_cache = out
+        return self._expert_cache.copy()
+
+    # ---- stepping --------------------------------------------------------------------------------
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        """Apply ``actions`` (num_envs,) in 0..num_actions-1; returns obs, rewards, terminated, truncated, info."""
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"actions must be integers of shape ({self.num_envs},), got {a.dtype} {a.shape}")
+        if ((a < 0) | (a >= self.num_actions)).any():
+            raise ValueError(f"actions must be in 0..{self.num_actions - 1}, got {a}")
+        n = self.num_envs
+        rewards = np.zeros(n, dtype=np.float32)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        switch, lights, out = self.switch, self.lights, self._obs
+        for i, env in enumerate(self.envs):
+            ai = int(a[i])
+            if ai == SWITCH:
+                obs, r, term, trunc, _ = env.step(_MINIGRID_DONE)
+            else:
+                obs, r, term, trunc, _ = env.step(ai)
+            rewards[i], terminated[i], truncated[i] = r, term, trunc
+            if switch is None:
+                out[i] = obs["image"]
+            else:
+                if switch == "once":
+                    lights[i] |= ai == SWITCH
+                else:
+                    lights[i] = ai == SWITCH
+                out[i] = obs["image"] if lights[i] else self._dark
+        self._expert_cache = None
+        return out.copy(), rewards, terminated, truncated, {}
+
+
+class CrossingTaskEnv(gym.Env):
+    """Gymnasium view of one crossing task (a ``BatchedCrossing`` of one); ``info['expert_action']``."""
+
+    metadata = {"render_modes": ["ansi"]}
+
+    def __init__(self, task: str = "lc_once_switch", render_mode: str | None = None, **kwargs) -> None:
+        if render_mode not in (None, "ansi"):
+            raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
+        self.core = BatchedCrossing.from_task(task, 1, **kwargs)
+        self.observation_space = spaces.Box(0, max(OBS_VOCAB) - 1, (VIEW, VIEW, 3), dtype=np.int64)
+        self.action_space = spaces.Discrete(self.core.num_actions)
+        self.render_mode = render_mode
+
+    def _info(self) -> dict[str, Any]:
+        return {"expert_action": int(self.core.expert_actions()[0]), "lights": bool(self.core.lights[0])}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        obs = self.core.reset(seed=int(self.np_random.integers(2**31 - 1)))
+        return obs[0], self._info()
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if np.ndim(action) != 0 or not float(action).is_integer() or not 0 <= int(action) < self.core.num_actions:
+            raise ValueError(f"action must be an integer in 0..{self.core.num_actions - 1}, got {action!r}")
+        obs, r, term, trunc, _ = self.core.step(np.array([int(action)], dtype=np.int64))
+        return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), self._info()
+
+    def render(self) -> str | None:
+        return str(self.core.envs[0]) if self.render_mode == "ansi" else None
