@@ -155,6 +155,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     run.add_argument("--radii", nargs="+", type=int, default=[1])
     run.add_argument("--expert-view-radius", type=int, default=None)
     run.add_argument("--total-steps", type=int, default=300_000)
+    run.add_argument("--alpha", type=float, default=None, help="override the task's default alpha")
+    run.add_argument("--lr", type=float, default=None, help="override the task's default learning rate")
     run.add_argument("--out-dir", default="runs")
     run.add_argument("--results-dir", default="results")
     rep = sub.add_parser("report")
@@ -162,8 +164,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     rep.add_argument("--results-dir", default="results")
     args = parser.parse_args(argv)
     if args.command == "run":
+        extra = {k: getattr(args, k) for k in ("alpha", "lr") if getattr(args, k) is not None}
         run_suite(args.task, args.methods, args.seeds, args.radii, args.expert_view_radius, args.out_dir,
-                  args.results_dir, args.total_steps)
+                  args.results_dir, args.total_steps, extra)
     else:
         print(report(args.task, args.results_dir))
 
