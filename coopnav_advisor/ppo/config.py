@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass
 from typing import Optional
 
-from coopnav_advisor.grid import TASKS
+from coopnav_advisor.grid import CROSSING_TASKS, TASKS
 from coopnav_advisor.ppo.routines import METHODS
 
 __all__ = ["TrainConfig", "TASK_DEFAULTS"]
@@ -17,6 +17,8 @@ __all__ = ["TrainConfig", "TASK_DEFAULTS"]
 TASK_DEFAULTS: dict[str, dict[str, float]] = {
     "poisoned_doors": {"lr": 1e-3, "alpha": 4.0},
     "lighthouse": {"lr": 0.05, "alpha": 8.0},
+    # MiniGrid crossing tasks (not searched here; lr in the paper's range, alpha from {4, 8, 16, 32})
+    **{task: {"lr": 1e-3, "alpha": 4.0} for task in CROSSING_TASKS},
 }
 
 
@@ -28,7 +30,7 @@ class TrainConfig:
     ``coopnav_advisor.ppo.ppo.train`` for what each PPO hyperparameter does.
     """
 
-    task: str = "poisoned_doors"  # poisoned_doors | lighthouse
+    task: str = "poisoned_doors"  # poisoned_doors | lighthouse | a MiniGrid crossing task (lc_once_switch ...)
     method: str = "advisor"  # one of coopnav_advisor.ppo.routines.METHODS
     seed: int = 0
     total_steps: int = 300_000  # environment steps (summed over parallel envs)
@@ -52,7 +54,7 @@ class TrainConfig:
     world_radius: int = 15  # lighthouse: R
     view_radius: int = 1  # lighthouse: i
     expert_view_radius: Optional[int] = None  # lighthouse: j (None: = view_radius)
-    max_steps: Optional[int] = None  # None: 1000 (lighthouse), 11 (poisoned_doors)
+    max_steps: Optional[int] = None  # None: 1000 (lighthouse), 11 (poisoned_doors), 4 * size^2 (crossing)
     # evaluation, outputs, machine
     eval_every: int = 20_000  # environment steps between evaluations (0: only at the end)
     eval_episodes: int = 200
@@ -76,7 +78,8 @@ class TrainConfig:
         if c.expert_view_radius is None:
             c.expert_view_radius = c.view_radius
         if c.max_steps is None:
-            c.max_steps = 1000 if c.task == "lighthouse" else 11
+            c.max_steps = (1000 if c.task == "lighthouse" else
+                           4 * CROSSING_TASKS[c.task]["size"] ** 2 if c.task in CROSSING_TASKS else 11)
         for name in ("total_steps", "num_envs", "rollout_steps", "num_minibatches", "epochs", "eval_episodes",
                      "torch_threads", "world_radius", "view_radius", "expert_view_radius", "max_steps"):
             value = getattr(c, name)

@@ -97,9 +97,15 @@ class LSTMActorCritic(nn.Module):
 
 
 def build_model(task: str, obs_size: int, num_actions: int) -> nn.Module:
-    """The appendix A.8 model of ``task`` ('lighthouse' or 'poisoned_doors')."""
+    """The appendix A.8 model of ``task`` ('lighthouse', 'poisoned_doors' or a MiniGrid crossing task)."""
+    from coopnav_advisor.grid import CROSSING_TASKS
+
+    if task in CROSSING_TASKS:
+        from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+
+        return MiniGridActorCritic(num_actions)
     if task == "lighthouse":
         return OneHotLinearActorCritic(obs_size, num_actions)
     if task == "poisoned_doors":
         return LSTMActorCritic(obs_size, num_actions)
-    raise ValueError(f"unknown task {task!r}; allowed: lighthouse, poisoned_doors")
+    raise ValueError(f"unknown task {task!r}; allowed: lighthouse, poisoned_doors, {', '.join(CROSSING_TASKS)}")

@@ -48,7 +48,8 @@ def evaluate(
     """
     env = make_batched(task, episodes, seed=seed, **env_kwargs)
     # balanced goals (each corner / good door equally often) to cut the evaluation's variance
-    goals = np.arange(episodes) % 4 if task == "lighthouse" else 1 + np.arange(episodes) % 3
+    goals = (np.arange(episodes) % 4 if task == "lighthouse" else
+             1 + np.arange(episodes) % 3 if task == "poisoned_doors" else None)  # crossing: random layouts
     obs = torch.from_numpy(env.reset(goals=goals))
     state = model.initial_state(episodes)
     starts = torch.ones(episodes, dtype=torch.bool)
@@ -152,7 +153,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     T, B = cfg.rollout_steps, cfg.num_envs
     steps_per_update = T * B
     num_updates = math.ceil(cfg.total_steps / steps_per_update)
-    obs_buf = torch.zeros(T, B, dtype=torch.long)
+    obs_buf = torch.zeros(T, B, *getattr(env, "observation_shape", ()), dtype=torch.long)  # crossing: 7x7x3
     starts_buf = torch.zeros(T, B, dtype=torch.bool)
     act_buf = torch.zeros(T, B, dtype=torch.long)
     teach_buf = torch.zeros(T, B, dtype=torch.long)
