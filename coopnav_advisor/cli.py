@@ -13,6 +13,7 @@ import sys
 import typing
 from pathlib import Path
 
+from coopnav_advisor.envs.rendering import visibility_arg
 from coopnav_advisor.maddpg.learner import METHODS
 
 CHOICES = {
@@ -22,17 +23,6 @@ CHOICES = {
     "physics": ("mpe", "mpe2"),
     "reward": ("paper", "mpe2"),
 }
-
-
-def positive_float_or_inf(text: str) -> float:
-    """argparse type for ``--visibility``: a positive number or ``inf``."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number or 'inf', got {text!r}") from None
-    if math.isnan(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive number or 'inf', got {text!r}")
-    return value
 
 
 def _bool(text: str) -> bool:
@@ -56,14 +46,12 @@ def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
 
     hints = typing.get_type_hints(TrainConfig)
     for f in dataclasses.fields(TrainConfig):
-        if f.name == "extra":
-            continue
         flag = "--" + f.name.replace("_", "-")
         hint = hints[f.name]
         default = f.default
         kwargs: dict = {"default": default, "dest": f.name}
         if f.name == "visibility":
-            kwargs["type"] = positive_float_or_inf
+            kwargs["type"] = visibility_arg
         elif hint is bool:
             kwargs.update(nargs="?", const=True, type=_bool)
         elif hint is int:
@@ -96,7 +84,7 @@ def train_main(argv: list[str] | None = None) -> int:
                         help="continue the run in RUN_DIR from its last checkpoint (other flags are ignored)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
-    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if f.name != "extra"}
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)}
     try:
         if args.resume is not None:
             run_dir = train(TrainConfig(), args.resume, resume=True, progress=not args.no_progress)
@@ -145,7 +133,7 @@ def eval_main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("policies", nargs="+", type=Path, metavar="RUN_DIR_OR_CHECKPOINT",
                         help="a run directory (its actor.pt), an actor .pt file, or 'teacher' for the shipped teacher")
-    parser.add_argument("--visibility", type=positive_float_or_inf, default=None,
+    parser.add_argument("--visibility", type=visibility_arg, default=None,
                         help="visibility to evaluate at (default: the run's own, inf for the teacher)")
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=12345)

@@ -159,8 +159,8 @@ def record_episode(
     return save_animation(frames, path, fps=fps), total
 
 
-def _visibility_arg(text: str) -> float:
-    """argparse type: a positive number or inf."""
+def visibility_arg(text: str) -> float:
+    """argparse type for a ``--visibility`` flag: a positive number or inf (shared by the CLIs)."""
     try:
         value = float(text)
     except ValueError:
@@ -180,7 +180,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "random) to a GIF or MP4, with each agent's visibility circle, and print its return.",
     )
     add = parser.add_argument
-    add("--visibility", type=_visibility_arg, default=1.6,
+    add("--visibility", type=visibility_arg, default=1.6,
         help="visibility radius: a positive number, or inf for full observation (default 1.6)")
     add("--seed", type=int, default=0,
         help="seed of the episode and of the random actions (default 0)")

@@ -18,7 +18,7 @@ import dataclasses
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +61,7 @@ class TrainConfig:
     alpha: ADVISOR's temperature in ``w = exp(-alpha d)`` (the paper's CoopNav runs: 0.01).
     advisor_threshold: weights below it become 0 (0 = off, as the paper's CoopNav runs).
     static_weight: the imitation weight of bc_rl_static (0.5).
+    logit_penalty: RL methods add ``logit_penalty * mean(logits^2)`` to the actor loss (PIC code).
     dagger_beta: DAgger executes the teacher's action with probability beta ** episode.
     teacher: path of the teacher actor; None = the shipped full-visibility teacher.
     eval_every / eval_episodes / eval_seed: evaluation schedule (the paper: 25k steps, 200 episodes).
@@ -89,6 +90,7 @@ class TrainConfig:
     alpha: float = 0.01
     advisor_threshold: float = 0.0
     static_weight: float = 0.5
+    logit_penalty: float = 1e-3
     dagger_beta: float = 0.99995
     teacher: str | None = None
     eval_every: int = 25_000
@@ -100,7 +102,6 @@ class TrainConfig:
     max_cycles: int = 25
     seed: int = 0
     torch_threads: int = 2
-    extra: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
         """A copy with method defaults filled in and every field checked (clear errors)."""
@@ -187,15 +188,10 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
                          physics=config.physics, reward=config.reward,
                          max_cycles=config.max_cycles, visibility_flags=config.visibility_flags,
                          seed=config.seed)
-    learner = MADDPGLearner(
-        config.N, env.obs_dim,
-        LearnerSettings(method=config.method, critic=config.critic, pool=config.pool,
-                        hidden=config.hidden, lr=config.lr, gamma=config.gamma, tau=config.tau,
-                        grad_clip=config.grad_clip, alpha=config.alpha,
-                        advisor_threshold=config.advisor_threshold,
-                        static_weight=config.static_weight),
-        total_updates=config.total_updates, lr_decay=config.lr_decay,
-    )
+    settings = LearnerSettings(**{f.name: getattr(config, f.name)
+                                  for f in dataclasses.fields(LearnerSettings)})
+    learner = MADDPGLearner(config.N, env.obs_dim, settings, total_updates=config.total_updates,
+                            lr_decay=config.lr_decay)
     buffer = ReplayBuffer(min(config.buffer_size, config.steps), config.N, env.obs_dim,
                           env.teacher_obs_dim, seed=config.seed + 1)
     mixing_rng = np.random.default_rng(config.seed + 2)
