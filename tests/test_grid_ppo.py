@@ -186,8 +186,8 @@ def test_cli_maps_onto_the_config(capsys):
 
 # ---------------------------------------------------------------- smoke runs ------------------
 def _small(tmp_path, task, method, **kw):
-    return TrainConfig(task=task, method=method, total_steps=2000, num_envs=4, rollout_steps=50,
-                       eval_every=1000, eval_episodes=8, out_dir=str(tmp_path), progress=False, **kw)
+    return TrainConfig(task=task, method=method, total_steps=1000, num_envs=4, rollout_steps=25,
+                       eval_every=500, eval_episodes=8, out_dir=str(tmp_path), progress=False, **kw)
 
 
 @pytest.mark.parametrize("task", ["poisoned_doors", "lighthouse"])
@@ -199,12 +199,12 @@ def test_smoke_run_writes_a_run_directory(tmp_path, task, method):
     config = json.loads((run / "config.json").read_text())
     assert config["method"] == method and config["lr"] is not None
     rows = list(csv.DictReader(open(run / "metrics.csv")))
-    assert len(rows) == 10 and int(rows[-1]["step"]) == 2000
+    assert len(rows) == 10 and int(rows[-1]["step"]) == 1000
     assert {r["stage"] for r in rows} == {stage_at(method, k / 10).loss for k in range(10)}
     assert len(list(csv.DictReader(open(run / "eval.csv")))) >= 2
     card = json.loads((run / "checkpoints" / "final.json").read_text())
-    assert card["format_version"] == 1 and card["metrics"]["steps"] == 2000
-    assert summary["steps"] == 2000 and np.isfinite(summary["mean_return"])
+    assert card["format_version"] == 1 and card["metrics"]["steps"] == 1000
+    assert summary["steps"] == 1000 and np.isfinite(summary["mean_return"])
     assert not list(run.rglob("*.tmp"))
 
 
