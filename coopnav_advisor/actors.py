@@ -69,6 +69,7 @@ def gumbel_softmax_sample(logits: torch.Tensor, temperature: float = 1.0,
 
 
 ACTOR_KIND = "coopnav_actor"
+RUN_KIND = "coopnav_run"  # a full training checkpoint (see maddpg/train.py)
 
 
 def save_actor(path, actor: Actor, card: dict) -> None:
@@ -88,13 +89,19 @@ def load_actor(path, obs_dim: int | None = None) -> Actor:
     from coopnav_advisor.checkpoint import CheckpointError, load_checkpoint
 
     tensors, card = load_checkpoint(path)
-    if card.get("kind") != ACTOR_KIND:
+    if card.get("kind") == RUN_KIND:  # a training checkpoint: take its (online) actor
+        tensors = {k: v for k, v in tensors["learner"]["actor"].items() if not k.startswith("aux.")}
+    elif card.get("kind") != ACTOR_KIND:
         raise CheckpointError(f"{str(path)!r} is a {card.get('kind')!r} checkpoint, not an actor")
-    if obs_dim is not None and card.get("obs_dim") != obs_dim:
+    try:
+        hidden, stored_obs_dim = tensors["body.0.weight"].shape
+    except (KeyError, ValueError):
+        raise CheckpointError(f"{str(path)!r} does not hold CoopNav actor weights") from None
+    if obs_dim is not None and stored_obs_dim != obs_dim:
         raise CheckpointError(
-            f"actor {str(path)!r} takes observations of size {card.get('obs_dim')}, expected {obs_dim}"
+            f"actor {str(path)!r} takes observations of size {stored_obs_dim}, expected {obs_dim}"
         )
-    actor = Actor(int(card["obs_dim"]), int(card["hidden"]))
+    actor = Actor(int(stored_obs_dim), int(hidden))
     try:
         actor.load_state_dict(tensors)
     except RuntimeError as err:

@@ -43,6 +43,10 @@ def test_train_writes_config_metrics_and_checkpoints(tmp_path, capsys):
     assert eval_main([str(run), "--episodes", "5"]) == 0
     table = capsys.readouterr().out
     assert "return_mean" in table and "@vis 1.6" in table
+    # A training checkpoint evaluates too (its online actor), to the same numbers as actor.pt.
+    assert eval_main([str(run / "checkpoint.pt"), "--episodes", "5"]) == 0
+    from_checkpoint = capsys.readouterr().out.splitlines()[-1].split()[2:]
+    assert from_checkpoint == table.splitlines()[-1].split()[2:]
 
 
 def test_resume_continues_from_the_saved_step(tmp_path):

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from coopnav_advisor.actors import gumbel_softmax_sample, save_actor
+from coopnav_advisor.actors import RUN_KIND, gumbel_softmax_sample, save_actor
 from coopnav_advisor.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
 from coopnav_advisor.envs.core import BatchedCoopNav
 from coopnav_advisor.evaluation import evaluate
@@ -314,7 +314,7 @@ def _evaluate_and_save(config, run_dir, learner, env, buffer, mixing_rng, counte
         "buffer_rng": buffer.rng.bit_generator.state,
         "torch_rng": torch.get_rng_state(),
     }
-    save_checkpoint(run_dir / "checkpoint.pt", state, {"kind": "coopnav_run", **card})
+    save_checkpoint(run_dir / "checkpoint.pt", state, {"kind": RUN_KIND, **card})
     return row
 
 
