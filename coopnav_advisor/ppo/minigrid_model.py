@@ -2,19 +2,23 @@
 
 Each of the 7x7 cells' three integer channels (type, colour, state) is embedded in 8 numbers by
 its own table (vocabularies from ``coopnav_advisor.grid.crossing.OBS_VOCAB``, which include the
-distinct "lights out" codes), giving 7x7x24 = 1176 features; these feed a single-layer LSTM with a
-128-d hidden state, whose output feeds three linear heads (actor, auxiliary actor, critic).
+distinct "lights out" codes), giving 7x7x24 = 1176 features; these feed a single-layer
+``nn.LSTM`` with a 128-d hidden state, whose output feeds three linear heads (actor, auxiliary
+actor, critic).
 
 Same interface as ``coopnav_advisor.ppo.models`` (``initial_state``, ``step``, ``unroll``), with
-observations (B, 7, 7, 3) per step and (T, B, 7, 7, 3) per rollout. For speed, ``unroll`` embeds
-and projects the whole rollout into the LSTM's gates in one matrix product and runs only the
-recurrent part step by step; the LSTM arithmetic is ``nn.LSTMCell``'s.
+observations (B, 7, 7, 3) per step and (T, B, 7, 7, 3) per rollout. For speed, ``unroll`` cuts
+each env's rollout into its episode segments (the state is reset at every episode start) and runs
+them all through ``nn.LSTM`` as one packed batch, so that the time loop runs in C++ rather than
+in Python; the result is identical to stepping the cell with resets.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
+from torch.nn.utils.rnn import PackedSequence
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 
@@ -28,18 +32,14 @@ class MiniGridActorCritic(nn.Module):
         super().__init__()
         self.num_actions = num_actions
         self.hidden = hidden
-        # three tables stored as one (rows offset per channel): lookups are one gather
+        # the three tables stored as one, rows offset per channel: the lookup is one gather
         self.embed = nn.Embedding(sum(OBS_VOCAB), embed_dim)
-        self.register_buffer("offsets", torch.tensor([0, OBS_VOCAB[0], OBS_VOCAB[0] + OBS_VOCAB[1]]), persistent=False)
-        in_features = view * view * 3 * embed_dim
-        self.input_gates = nn.Linear(in_features, 4 * hidden)  # LSTM W_ih, b_ih (+ b_hh folded in)
-        self.hidden_gates = nn.Linear(hidden, 4 * hidden, bias=False)  # LSTM W_hh
+        self.register_buffer("offsets", torch.tensor([0, OBS_VOCAB[0], OBS_VOCAB[0] + OBS_VOCAB[1]]),
+                             persistent=False)
+        self.lstm = nn.LSTM(view * view * 3 * embed_dim, hidden)
         self.actor = nn.Linear(hidden, num_actions)
         self.aux_actor = nn.Linear(hidden, num_actions)
         self.critic = nn.Linear(hidden, 1)
-        k = hidden**-0.5  # nn.LSTM's default initialisation
-        for p in (self.input_gates.weight, self.input_gates.bias, self.hidden_gates.weight):
-            nn.init.uniform_(p, -k, k)
         for head, gain in ((self.actor, 0.01), (self.aux_actor, 0.01), (self.critic, 1.0)):
             nn.init.orthogonal_(head.weight, gain)
             nn.init.zeros_(head.bias)
@@ -49,29 +49,37 @@ class MiniGridActorCritic(nn.Module):
         return torch.zeros(batch, 2 * self.hidden)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """(..., 7, 7, 3) int -> the LSTM's input gates (..., 4 * hidden)."""
-        x = self.embed(obs + self.offsets)  # (..., 7, 7, 3, E)
-        return self.input_gates(x.flatten(-4))
-
-    def _cell(self, gates_x: torch.Tensor, state: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
-        keep = (~starts).unsqueeze(-1).to(state.dtype)
-        h, c = (state * keep).split(self.hidden, dim=-1)
-        i, f, g, o = (gates_x + self.hidden_gates(h)).chunk(4, dim=-1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        h = torch.sigmoid(o) * torch.tanh(c)
-        return torch.cat([h, c], dim=-1)
+        """(..., 7, 7, 3) int -> (..., 1176) concatenated cell embeddings."""
+        return self.embed(obs + self.offsets).flatten(-4)
 
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
-        state = self._cell(self.encode(obs), state, starts)
-        return (*self.heads(state[:, : self.hidden]), state)
+        keep = (~starts).unsqueeze(-1).to(state.dtype)
+        h, c = (state * keep).split(self.hidden, dim=-1)
+        out, (h, c) = self.lstm(self.encode(obs)[None], (h[None].contiguous(), c[None].contiguous()))
+        return (*self.heads(out[0]), torch.cat([h[0], c[0]], dim=-1))
 
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
-        gates_x = self.encode(obs)  # (T, B, 4H), one matrix product for the whole rollout
-        hs = []
-        for t in range(obs.shape[0]):
-            state = self._cell(gates_x[t], state, starts[t])
-            hs.append(state[:, : self.hidden])
-        return self.heads(torch.stack(hs))
+        T, B = obs.shape[:2]
+        # episode segments, env by env: (env, first step, length); a segment that starts at t = 0
+        # without an episode start continues from ``state``, every other one starts from zeros
+        st = starts.numpy().T.copy()  # (B, T)
+        first = ~st[:, 0]
+        st[:, 0] = True
+        seg_env, seg_t0 = np.nonzero(st)
+        seg_end = np.append(seg_t0[1:], T)
+        seg_end[np.append(seg_env[1:] != seg_env[:-1], True)] = T
+        lengths = seg_end - seg_t0
+        order = np.argsort(-lengths, kind="stable")  # a PackedSequence wants longest first
+        seg_env, seg_t0, lengths = seg_env[order], seg_t0[order], lengths[order]
+        # packed layout: time-major, at each time the segments still running (a prefix)
+        step, seg = np.nonzero(np.arange(lengths[0])[:, None] < lengths[None, :])
+        rows = torch.from_numpy((seg_t0[seg] + step) * B + seg_env[seg])
+        batch_sizes = torch.from_numpy(np.bincount(step))
+        continued = torch.from_numpy(first[seg_env] & (seg_t0 == 0)).unsqueeze(-1).to(state.dtype)
+        h0, c0 = (state[torch.from_numpy(seg_env)] * continued).split(self.hidden, dim=-1)
+        out, _ = self.lstm(PackedSequence(self.encode(obs.reshape(T * B, *obs.shape[2:])[rows]), batch_sizes), (h0[None].contiguous(), c0[None].contiguous()))
+        h = out.data.new_zeros(T * B, self.hidden).index_put((rows,), out.data)
+        return self.heads(h.view(T, B, self.hidden))
