@@ -1,0 +1,269 @@
+"""MiniGrid crossing tasks: MiniGrid conformance, switch semantics, the BFS expert, the corrupt expert."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import pytest
+from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX, STATE_TO_IDX
+from minigrid.envs.crossing import CrossingEnv
+
+from coopnav_advisor.grid import TASKS, make_batched
+from coopnav_advisor.grid.crossing import (
+    CROSSING_TASKS,
+    FORWARD,
+    LEFT,
+    LIGHTS_OUT,
+    OBS_VOCAB,
+    RIGHT,
+    SWITCH,
+    UNREACHABLE,
+    BatchedCrossing,
+    CrossingTaskEnv,
+    distance_table,
+    expert_action_from_table,
+)
+
+GRIDS = [("lava", 9, 4), ("wall", 9, 4), ("lava", 15, 7), ("wall", 15, 7), ("lava", 25, 10), ("wall", 25, 10)]
+
+
+def test_codes_match_minigrid_and_lights_out_is_distinct():
+    assert LIGHTS_OUT == (len(OBJECT_TO_IDX), len(COLOR_TO_IDX), len(STATE_TO_IDX))
+    assert LIGHTS_OUT[0] not in OBJECT_TO_IDX.values()
+    assert LIGHTS_OUT[1] not in COLOR_TO_IDX.values()
+    assert LIGHTS_OUT[2] not in STATE_TO_IDX.values()
+    assert OBS_VOCAB == tuple(c + 1 for c in LIGHTS_OUT)
+    from coopnav_advisor.grid import crossing
+
+    assert (crossing._WALL, crossing._LAVA, crossing._GOAL) == (
+        OBJECT_TO_IDX["wall"], OBJECT_TO_IDX["lava"], OBJECT_TO_IDX["goal"])
+
+
+def test_task_table_matches_the_paper():
+    assert set(CROSSING_TASKS) <= set(TASKS)
+    sizes = {t: (c["obstacle"], c["size"], c["num_crossings"], c["switch"], c["corrupt_within"])
+             for t, c in CROSSING_TASKS.items()}
+    assert sizes == {
+        "lc": ("lava", 25, 10, None, None), "wc": ("wall", 25, 10, None, None),
+        "lc_once_switch": ("lava", 15, 7, "once", None), "wc_once_switch": ("wall", 25, 10, "once", None),
+        "lc_faulty_switch": ("lava", 9, 4, "faulty", None), "wc_faulty_switch": ("wall", 15, 7, "faulty", None),
+        "lc_corrupt": ("lava", 15, 7, None, 10), "wc_corrupt": ("wall", 25, 10, None, 15),
+    }
+    for task, cfg in CROSSING_TASKS.items():
+        env = make_batched(task, 1, seed=0)
+        assert env.max_steps == 4 * cfg["size"] ** 2
+        assert env.num_actions == (4 if cfg["switch"] else 3)
+
+
+@pytest.mark.parametrize("obstacle", ["lava", "wall"])
+def test_base_variant_is_minigrid_step_for_step(obstacle):
+    """Observations, rewards and episode ends equal MiniGrid's own CrossingEnv on the same layout."""
+    env = BatchedCrossing(1, obstacle=obstacle, size=9, num_crossings=2, max_steps=40, seed=3)
+    obs = env.reset()
+    ref = CrossingEnv(size=9, num_crossings=2, obstacle_type=obstacle, max_steps=40)
+    ref_obs, _ = ref.reset(seed=int(np.random.default_rng(3).integers(0, 2**31 - 1)))
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for _ in range(300):
+        np.testing.assert_array_equal(obs[0], ref_obs["image"])
+        a = int(rng.integers(3))
+        obs, r, term, trunc, _ = env.step(np.array([a]))
+        ref_obs, ref_r, ref_term, ref_trunc, _ = ref.step(a)
+        assert (r[0], term[0], trunc[0]) == (pytest.approx(ref_r), ref_term, ref_trunc)
+        if term[0] or trunc[0]:
+            episodes += 1
+            obs = env.reset_done(term | trunc)
+            ref_obs, _ = ref.reset()  # both continue their own layout stream
+    assert episodes >= 3
+
+
+def _lit(env: BatchedCrossing, i: int = 0) -> np.ndarray:
+    return env.envs[i].gen_obs()["image"]
+
+
+def test_once_switch_dark_until_switch_then_lit_for_the_rest():
+    env = BatchedCrossing(1, obstacle="wall", size=9, num_crossings=1, switch="once", seed=0)
+    obs = env.reset()
+    dark = np.broadcast_to(np.array(LIGHTS_OUT), obs[0].shape)
+    np.testing.assert_array_equal(obs[0], dark)
+    for a in (LEFT, FORWARD, RIGHT):
+        obs, *_ = env.step(np.array([a]))
+        np.testing.assert_array_equal(obs[0], dark)
+    pos, direction, count = tuple(env.envs[0].agent_pos), env.envs[0].agent_dir, env.envs[0].step_count
+    obs, r, term, trunc, _ = env.step(np.array([SWITCH]))
+    # the switch is a no-op that counts as a step, and reveals MiniGrid's observation
+    assert tuple(env.envs[0].agent_pos) == pos and env.envs[0].agent_dir == direction
+    assert env.envs[0].step_count == count + 1 and r[0] == 0 and not term[0]
+    np.testing.assert_array_equal(obs[0], _lit(env))
+    assert not (obs[0] == dark).all()
+    for a in (LEFT, FORWARD, RIGHT, FORWARD):
+        obs, _, term, trunc, _ = env.step(np.array([a]))
+        np.testing.assert_array_equal(obs[0], _lit(env))
+    # a new episode is dark again
+    obs = env.reset_done(np.array([True]))
+    np.testing.assert_array_equal(obs[0], dark)
+
+
+def test_faulty_switch_reveals_one_step_only():
+    env = BatchedCrossing(1, obstacle="wall", size=9, num_crossings=1, switch="faulty", seed=0)
+    obs = env.reset()
+    dark = np.broadcast_to(np.array(LIGHTS_OUT), obs[0].shape)
+    np.testing.assert_array_equal(obs[0], dark)
+    obs, *_ = env.step(np.array([SWITCH]))
+    np.testing.assert_array_equal(obs[0], _lit(env))
+    obs, *_ = env.step(np.array([LEFT]))
+    np.testing.assert_array_equal(obs[0], dark)
+    obs, *_ = env.step(np.array([SWITCH]))
+    np.testing.assert_array_equal(obs[0], _lit(env))
+    obs, *_ = env.step(np.array([SWITCH]))  # switching again keeps the lights on for that step
+    np.testing.assert_array_equal(obs[0], _lit(env))
+    obs, *_ = env.step(np.array([FORWARD]))
+    np.testing.assert_array_equal(obs[0], dark)
+
+
+def test_switch_counts_towards_the_time_limit():
+    env = BatchedCrossing(2, obstacle="lava", size=9, num_crossings=1, switch="once", max_steps=5, seed=0)
+    env.reset()
+    for t in range(5):
+        _, r, term, trunc, _ = env.step(np.array([SWITCH, SWITCH]))
+    assert trunc.all() and not term.any() and (r == 0).all()
+
+
+def _state_graph(types: np.ndarray) -> nx.DiGraph:
+    """The (x, y, direction) transition graph of the rules, with a 'goal' sink (networkx, for checking)."""
+    g = nx.DiGraph()
+    dirs = ((1, 0), (0, 1), (-1, 0), (0, -1))
+    wall, lava, goal = OBJECT_TO_IDX["wall"], OBJECT_TO_IDX["lava"], OBJECT_TO_IDX["goal"]
+    w, h = types.shape
+    for x in range(w):
+        for y in range(h):
+            if types[x, y] in (wall, lava, goal):
+                continue
+            for d in range(4):
+                g.add_edge((x, y, d), (x, y, (d - 1) % 4))
+                g.add_edge((x, y, d), (x, y, (d + 1) % 4))
+                fx, fy = x + dirs[d][0], y + dirs[d][1]
+                if types[fx, fy] == goal:
+                    g.add_edge((x, y, d), "goal")
+                elif types[fx, fy] not in (wall, lava):
+                    g.add_edge((x, y, d), (fx, fy, d))
+    return g
+
+
+@pytest.mark.parametrize("obstacle,size,crossings", GRIDS)
+def test_distance_table_matches_networkx(obstacle, size, crossings):
+    env = BatchedCrossing(3, obstacle=obstacle, size=size, num_crossings=crossings, seed=size)
+    env.reset()
+    for i in range(env.num_envs):
+        types = env.grid_types(i)
+        dist = distance_table(types)
+        lengths = nx.single_source_shortest_path_length(_state_graph(types).reverse(copy=False), "goal")
+        for x in range(size):
+            for y in range(size):
+                for d in range(4):
+                    if types[x, y] == OBJECT_TO_IDX["goal"]:
+                        assert dist[x, y, d] == 0
+                    else:
+                        assert dist[x, y, d] == lengths.get((x, y, d), UNREACHABLE), (x, y, d)
+        # the networkx shortest path from the start has the table's length
+        assert nx.shortest_path_length(_state_graph(types), (1, 1, 0), "goal") == dist[1, 1, 0]
+
+
+@pytest.mark.parametrize("task", list(CROSSING_TASKS))
+def test_expert_reaches_the_goal_by_a_shortest_path(task):
+    """On generated grids of every task's size the (uncorrupted) expert reaches the goal in exactly
+    its table's distance, with MiniGrid's reward, never using the switch."""
+    kwargs = {**CROSSING_TASKS[task], "corrupt_within": None}
+    env = BatchedCrossing(8, seed=1, **kwargs)
+    env.reset()
+    start = env.expert_distance()
+    assert (start < UNREACHABLE).all()
+    alive = np.ones(env.num_envs, dtype=bool)
+    length = np.zeros(env.num_envs, dtype=np.int64)
+    reward = np.zeros(env.num_envs)
+    while alive.any():
+        a = env.expert_actions()
+        assert (a < 3).all()  # navigation actions only, also in the dark
+        _, r, term, trunc, _ = env.step(a)
+        reward[alive] += r[alive]
+        length[alive] += 1
+        assert not (alive & trunc).any()
+        assert (r[alive & term] > 0).all()  # terminating only at the goal, never in lava
+        alive &= ~term
+        env.reset_done(term)
+    np.testing.assert_array_equal(length, start)
+    np.testing.assert_allclose(reward, 1 - 0.9 * start / env.max_steps, rtol=1e-6)
+
+
+def test_expert_action_prefers_progress_and_avoids_lava():
+    types = np.full((5, 5), OBJECT_TO_IDX["wall"])
+    types[1:4, 1:4] = OBJECT_TO_IDX["empty"]
+    types[3, 3] = OBJECT_TO_IDX["goal"]
+    types[2, 1] = OBJECT_TO_IDX["lava"]
+    dist = distance_table(types)
+    # at (1, 1) facing east the cell ahead is lava: the expert turns right (south) instead
+    assert expert_action_from_table(dist, types, 1, 1, 0) == RIGHT
+    assert expert_action_from_table(dist, types, 1, 1, 1) == FORWARD
+    assert dist[2, 1].max() == UNREACHABLE
+
+
+def test_corrupt_expert_switches_to_random_within_nc_steps():
+    n_c = 4
+    env = BatchedCrossing(64, obstacle="lava", size=9, num_crossings=2, corrupt_within=n_c, seed=5)
+    env.reset()
+    far, near, near_actions = 0, 0, []
+    alive = np.ones(env.num_envs, dtype=bool)
+    while alive.any():
+        corrupt = env.expert_actions()
+        np.testing.assert_array_equal(corrupt, env.expert_actions())  # stable until the next step
+        dist = env.expert_distance()
+        clean = np.array([expert_action_from_table(env.distances(i), env.grid_types(i), *map(int, e.agent_pos),
+                                                   int(e.agent_dir)) for i, e in enumerate(env.envs)])
+        is_far = alive & (dist > n_c)
+        is_near = alive & (dist <= n_c) & (dist > 0)
+        np.testing.assert_array_equal(corrupt[is_far], clean[is_far])
+        far += is_far.sum()
+        near += is_near.sum()
+        near_actions.extend((corrupt[is_near] == clean[is_near]).tolist())
+        assert ((corrupt >= 0) & (corrupt < 3)).all()
+        _, _, term, _, _ = env.step(clean)  # drive with the clean expert to visit every distance
+        alive &= ~term
+        env.reset_done(term)
+    assert far > 100 and near == 64 * n_c
+    agree = np.mean(near_actions)
+    assert 0.2 < agree < 0.5  # uniform over 3 actions: about 1/3 agree with the clean expert
+
+
+def test_errors_name_the_argument():
+    with pytest.raises(ValueError, match="obstacle"):
+        BatchedCrossing(1, obstacle="water")
+    with pytest.raises(ValueError, match="switch"):
+        BatchedCrossing(1, switch="sometimes")
+    with pytest.raises(ValueError, match="size"):
+        BatchedCrossing(1, size=10)
+    with pytest.raises(ValueError, match="num_crossings"):
+        BatchedCrossing(1, size=9, num_crossings=7)
+    with pytest.raises(ValueError, match="corrupt_within"):
+        BatchedCrossing(1, corrupt_within=-1)
+    with pytest.raises(ValueError, match="unknown crossing task"):
+        BatchedCrossing.from_task("lc_sometimes", 1)
+    env = BatchedCrossing(2, size=9, num_crossings=1)
+    env.reset()
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.array([0]))
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.array([0, 3]))  # no switch in the base variant
+    with pytest.raises(ValueError, match="goals"):
+        env.reset(goals=np.zeros(2))
+
+
+def test_gymnasium_view():
+    from gymnasium.utils.env_checker import check_env
+
+    env = CrossingTaskEnv("lc_faulty_switch", render_mode="ansi")
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs) and env.action_space.n == 4
+    assert info["expert_action"] in (0, 1, 2) and info["lights"] is False
+    obs, r, term, trunc, info = env.step(SWITCH)
+    assert info["lights"] is True and isinstance(env.render(), str)
