@@ -1,0 +1,97 @@
+"""The MiniGrid model (appendix A.8) and PPO / routine runs on the crossing tasks: smoke runs, CLI, checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from coopnav_advisor.grid import CROSSING_TASKS
+from coopnav_advisor.grid.crossing import LIGHTS_OUT, OBS_VOCAB
+from coopnav_advisor.ppo import TrainConfig, load_checkpoint, train
+from coopnav_advisor.ppo.cli import config_from_args, main
+from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+from coopnav_advisor.ppo.models import build_model
+
+
+def _obs(*lead, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.stack([torch.randint(0, v, (*lead, 7, 7), generator=g) for v in OBS_VOCAB], -1)
+
+
+def test_model_shapes_and_structure():
+    model = build_model("lc_once_switch", 0, 4)
+    assert isinstance(model, MiniGridActorCritic)
+    assert model.embed.weight.shape == (sum(OBS_VOCAB), 8)  # type, colour, state tables of 8
+    assert model.lstm.input_size == 7 * 7 * 24 and model.lstm.hidden_size == 128 and model.lstm.num_layers == 1
+    assert [m.out_features for m in (model.actor, model.aux_actor, model.critic)] == [4, 4, 1]
+    state = model.initial_state(5)
+    logits, aux, value, state2 = model.step(_obs(5), state, torch.ones(5, dtype=torch.bool))
+    assert logits.shape == aux.shape == (5, 4) and value.shape == (5,) and state2.shape == (5, 256)
+
+
+def test_lights_out_has_its_own_embedding_rows():
+    model = MiniGridActorCritic(4)
+    dark = torch.tensor(LIGHTS_OUT).expand(1, 7, 7, 3)
+    unseen = torch.zeros(1, 7, 7, 3, dtype=torch.long)  # MiniGrid's "unseen" cells
+    rows_dark = (dark + model.offsets).unique()
+    rows_unseen = (unseen + model.offsets).unique()
+    assert len(set(rows_dark.tolist()) & set(rows_unseen.tolist())) == 0
+    assert not torch.allclose(model.encode(dark), model.encode(unseen))
+
+
+def test_unroll_equals_stepping_with_resets():
+    torch.manual_seed(0)
+    model = MiniGridActorCritic(3)
+    T, B = 30, 6
+    obs = _obs(T, B)
+    starts = torch.rand(T, B) < 0.15
+    starts[0, 0] = True
+    state0 = torch.randn(B, 256) * 0.5
+    logits, aux, value = model.unroll(obs, starts, state0)
+    state = state0
+    for t in range(T):
+        lt, at, vt, state = model.step(obs[t], state, starts[t])
+        torch.testing.assert_close(logits[t], lt, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(aux[t], at, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(value[t], vt, atol=1e-5, rtol=1e-5)
+    # gradients flow to every parameter
+    (logits.sum() + aux.sum() + value.sum()).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
+
+
+def _tiny(task: str, method: str, tmp_path, **kw) -> TrainConfig:
+    return TrainConfig(task=task, method=method, total_steps=64, num_envs=4, rollout_steps=8, num_minibatches=2,
+                       epochs=1, max_steps=24, eval_every=32, eval_episodes=3, out_dir=str(tmp_path),
+                       progress=False, **kw)
+
+
+@pytest.mark.parametrize("task", list(CROSSING_TASKS))
+def test_smoke_run_every_task(task, tmp_path):
+    summary = train(_tiny(task, "advisor", tmp_path))
+    assert summary["steps"] == 64 and 0.0 <= summary["mean_return"] <= 1.0
+    run = tmp_path / f"{task}-advisor-s0"
+    assert json.loads((run / "config.json").read_text())["max_steps"] == 24
+    model, cfg = load_checkpoint(run / "checkpoints" / "final.pt")
+    assert isinstance(model, MiniGridActorCritic) and cfg.task == task
+    assert model.num_actions == (4 if CROSSING_TASKS[task]["switch"] else 3)
+
+
+@pytest.mark.parametrize("method", ["ppo", "bc", "dagger", "bc_then_ppo", "bc_tf1"])
+def test_smoke_run_methods(method, tmp_path):
+    summary = train(_tiny("wc_corrupt", method, tmp_path))
+    assert summary["method"] == method and np.isfinite(summary["mean_return"])
+
+
+def test_cli_and_defaults(tmp_path, capsys):
+    cfg = config_from_args(["--task", "lc_once_switch", "--method", "advisor"])
+    assert cfg.max_steps == 4 * 15**2 and cfg.lr > 0 and cfg.alpha > 0
+    assert config_from_args(["--task", "wc_corrupt"]).max_steps == 4 * 25**2
+    main(["--task", "lc_faulty_switch", "--method", "advisor", "--total-steps", "32", "--num-envs", "2",
+          "--rollout-steps", "16", "--num-minibatches", "1", "--epochs", "1", "--eval-every", "0",
+          "--eval-episodes", "2", "--max-steps", "20", "--out-dir", str(tmp_path), "--progress", "false"])
+    assert json.loads(capsys.readouterr().out)["task"] == "lc_faulty_switch"
+    with pytest.raises(SystemExit):
+        config_from_args(["--task", "lava_crossing"])
