@@ -1,0 +1,88 @@
+"""Speed of the MiniGrid crossing tasks: MiniGrid's own CrossingEnv beside this project's loops.
+
+    python benchmarks/minigrid_speed.py [--task wc_corrupt] [--env-steps 20000] [--train-steps 20000]
+
+Prints, in one process and one torch thread:
+  1. MiniGrid's CrossingEnv (the anchor) stepped with random actions, one env, its own resets;
+  2. ``BatchedCrossing`` (20 envs in one loop) with random actions, with and without the expert's
+     action every step (the expert's BFS table is built once per episode);
+  3. ``advisor-grid-train``'s loop (``train``) on the task: end-to-end environment steps per
+     second and the implied wall time per 1M steps.
+Numbers depend on the machine's load; run it on an idle machine to compare.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+from coopnav_advisor.grid.crossing import CROSSING_TASKS, BatchedCrossing
+
+
+def minigrid_speed(task: str, steps: int) -> float:
+    from minigrid.envs.crossing import CrossingEnv
+
+    c = CROSSING_TASKS[task]
+    env = CrossingEnv(size=c["size"], num_crossings=c["num_crossings"], obstacle_type=c["obstacle"])
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).integers(0, 3, steps)
+    start = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(int(a))
+        if term or trunc:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def batched_speed(task: str, steps: int, expert: bool, num_envs: int = 20) -> float:
+    env = BatchedCrossing.from_task(task, num_envs, seed=0)
+    env.reset()
+    actions = np.random.default_rng(0).integers(0, env.num_actions, (steps // num_envs, num_envs))
+    start = time.perf_counter()
+    for a in actions:
+        if expert:
+            env.expert_actions()
+        _, _, term, trunc, _ = env.step(a)
+        env.reset_done(term | trunc)
+    return actions.size / (time.perf_counter() - start)
+
+
+def train_speed(task: str, steps: int, method: str) -> float:
+    from coopnav_advisor.ppo import TrainConfig, train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        summary = train(TrainConfig(task=task, method=method, total_steps=steps, eval_every=0, eval_episodes=1,
+                                    max_steps=None, out_dir=tmp, progress=False))
+    # summary["wall_time"] includes one 1-episode evaluation; negligible against the training loop
+    return summary["steps"] / summary["wall_time"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--task", default="lc_once_switch", choices=list(CROSSING_TASKS))
+    parser.add_argument("--env-steps", type=int, default=20_000)
+    parser.add_argument("--train-steps", type=int, default=20_000)
+    parser.add_argument("--method", default="advisor")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    c = CROSSING_TASKS[args.task]
+    print(f"task {args.task}: {c['obstacle']} S{c['size']}N{c['num_crossings']}, switch={c['switch']}, "
+          f"N_C={c['corrupt_within']}")
+    rows = [
+        ("MiniGrid CrossingEnv, 1 env, random actions (anchor)", minigrid_speed(args.task, args.env_steps)),
+        ("BatchedCrossing, 20 envs, random actions", batched_speed(args.task, args.env_steps, expert=False)),
+        ("BatchedCrossing, 20 envs, random actions + expert", batched_speed(args.task, args.env_steps, expert=True)),
+        (f"train() {args.method}, 20 envs x 100 steps, 4 epochs x 2 minibatches",
+         train_speed(args.task, args.train_steps, args.method)),
+    ]
+    print(f"{'':72s} {'steps/s':>9s} {'min per 1M':>11s}")
+    for name, sps in rows:
+        print(f"{name:72s} {sps:9.0f} {1e6 / sps / 60:11.1f}")
+
+
+if __name__ == "__main__":
+    main()

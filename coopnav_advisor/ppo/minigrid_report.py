@@ -1,0 +1,124 @@
+"""Collect MiniGrid crossing runs into ``results/minigrid/``: small files, table beside the paper, plot.
+
+    python -m coopnav_advisor.ppo.minigrid_report [--runs-dir runs/minigrid] [--results-dir results/minigrid]
+
+Copies each finished run's small files (config.json, metrics.csv, eval.csv, summary.json) from
+``runs-dir/<name>/`` to ``results-dir/runs/<name>/`` and writes ``summary.csv``, ``table.md``
+(final evaluation reward per task and method, mean over seeds, next to the paper's Table A.5)
+and ``learning_curves.png`` (training reward of finished episodes per update, smoothed, one
+panel per task).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from collections import defaultdict
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+SMALL_FILES = ("config.json", "metrics.csv", "eval.csv", "summary.json")
+#: Paper, Table A.5 (expected max validation reward over 10 random hyperparameter draws, ~1M steps).
+PAPER_TABLE_A5 = {
+    "lc": {"ppo": 0, "bc": 0.1, "dagger": 0.14, "bc_then_ppo": 0.15, "advisor": 0.18},
+    "lc_corrupt": {"ppo": 0, "bc": 0.02, "dagger": 0.02, "bc_then_ppo": 0.32, "advisor": 0.8},
+    "lc_faulty_switch": {"ppo": 0.01, "bc": 0, "dagger": 0, "bc_then_ppo": 0.02, "advisor": 0.77},
+    "lc_once_switch": {"ppo": 0, "bc": 0, "dagger": 0, "bc_then_ppo": 0, "advisor": 0.8},
+    "wc": {"ppo": 0.09, "bc": 0.25, "dagger": 0.31, "bc_then_ppo": 0.43, "advisor": 0.41},
+    "wc_corrupt": {"ppo": 0.07, "bc": 0.05, "dagger": 0.03, "bc_then_ppo": 0.18, "advisor": 0.31},
+    "wc_faulty_switch": {"ppo": 0.12, "bc": 0.01, "dagger": 0.01, "bc_then_ppo": 0.14, "advisor": 0.38},
+    "wc_once_switch": {"ppo": 0.05, "bc": 0.01, "dagger": 0.01, "bc_then_ppo": 0.09, "advisor": 0.45},
+}
+METHOD_ORDER = ("advisor", "ppo", "bc", "dagger", "bc_then_ppo")
+
+
+def collect(runs_dir: str, results_dir: str) -> list[dict]:
+    """Copy finished runs' small files and return their summaries (with config and curves)."""
+    rows = []
+    for summary_path in sorted(Path(runs_dir).glob("*/summary.json")):
+        src = summary_path.parent
+        dest = Path(results_dir) / "runs" / src.name
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in SMALL_FILES:
+            shutil.copy2(src / name, dest / name)
+        summary = json.loads(summary_path.read_text())
+        summary["config"] = json.loads((src / "config.json").read_text())
+        summary["metrics"] = list(csv.DictReader(open(src / "metrics.csv")))
+        rows.append(summary)
+    return rows
+
+
+def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid") -> str:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    rows = collect(runs_dir, results_dir)
+    if not rows:
+        raise FileNotFoundError(f"no finished runs under {runs_dir}")
+    out = Path(results_dir)
+    fields = ["name", "task", "method", "seed", "steps", "lr", "alpha", "mean_return", "success_rate",
+              "mean_episode_length", "wall_time", "steps_per_second"]
+    with open(out / "summary.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fields, extrasaction="ignore")
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({**r, "lr": r["config"]["lr"], "alpha": r["config"]["alpha"]})
+
+    groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["task"], r["method"])].append(r)
+    order = {m: k for k, m in enumerate(METHOD_ORDER)}
+    keys = sorted(groups, key=lambda k: (k[0], order.get(k[1], 99), k[1]))
+    lines = ["| task | method | seeds | steps | final eval reward (mean ± sd) | success rate | paper Table A.5 "
+             "| wall time per run (min) |", "|---|---|---|---|---|---|---|---|"]
+    for task, method in keys:
+        g = groups[(task, method)]
+        rets = np.array([r["mean_return"] for r in g])
+        paper = PAPER_TABLE_A5.get(task, {}).get(method, "")
+        lines.append(f"| {task} | {method} | {len(g)} | {g[0]['steps']:,} | {rets.mean():.3f} ± {rets.std():.3f} | "
+                     f"{np.mean([r['success_rate'] for r in g]):.2f} | {paper} | "
+                     f"{np.mean([r['wall_time'] for r in g]) / 60:.1f} |")
+    table = "\n".join(lines)
+    (out / "table.md").write_text(table + "\n")
+
+    tasks = sorted({k[0] for k in keys})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.8), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for t, method in keys:
+            if t != task:
+                continue
+            for r in groups[(t, method)]:
+                m = [row for row in r["metrics"] if row["mean_reward"] != ""]
+                steps = np.array([int(row["step"]) for row in m])
+                rew = np.array([float(row["mean_reward"]) for row in m])
+                k = min(25, len(rew)) or 1
+                smooth = np.convolve(rew, np.ones(k) / k, mode="valid")
+                ax.plot(steps[k - 1:], smooth, label=f"{method} s{r['seed']} (final eval {r['mean_return']:.2f})")
+        ax.set_title(task)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("training episode reward (smoothed)")
+        ax.set_ylim(-0.02, 1.0)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "learning_curves.png", dpi=110)
+    plt.close(fig)
+    return table
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m coopnav_advisor.ppo.minigrid_report", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs-dir", default="runs/minigrid")
+    parser.add_argument("--results-dir", default="results/minigrid")
+    args = parser.parse_args(argv)
+    print(report(args.runs_dir, args.results_dir))
+
+
+if __name__ == "__main__":
+    main()
