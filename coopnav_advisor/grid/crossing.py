@@ -96,6 +96,7 @@ VIEW = 7
 #: MiniGrid's direction vectors: 0 east (+x), 1 south (+y), 2 west, 3 north.
 _DIR = ((1, 0), (0, 1), (-1, 0), (0, -1))
 UNREACHABLE = np.iinfo(np.int32).max
+_PREV, _NEXT = np.array([3, 0, 1, 2]), np.array([1, 2, 3, 0])  # d - 1 and d + 1 (mod 4)
 
 CROSSING_TASKS: dict[str, dict[str, Any]] = {
     "lc": dict(obstacle="lava", size=25, num_crossings=10, switch=None, corrupt_within=None),
@@ -129,7 +130,7 @@ def distance_table(types: np.ndarray) -> np.ndarray:
     while frontier.any():
         level += 1
         # turning: (x, y, d +- 1) -> (x, y, d)
-        np.logical_or(np.roll(frontier, 1, axis=2), np.roll(frontier, -1, axis=2), out=pred)
+        np.logical_or(frontier[:, :, _PREV], frontier[:, :, _NEXT], out=pred)
         # forward: (x - dx, y - dy, d) -> (x, y, d); frontier cells are always free
         pred[:-1, :, 0] |= frontier[1:, :, 0]
         pred[:, :-1, 1] |= frontier[:, 1:, 1]
