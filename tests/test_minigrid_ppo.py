@@ -95,3 +95,13 @@ def test_cli_and_defaults(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["task"] == "lc_faulty_switch"
     with pytest.raises(SystemExit):
         config_from_args(["--task", "lava_crossing"])
+
+
+@pytest.mark.slow
+def test_advisor_learns_to_use_the_once_switch(tmp_path):
+    """ADVISOR on LC Once Switch (S15N7) reaches the goal within 200k steps (about 4 minutes here;
+    the seed-0 run reached 0.22 mean reward at 200k), where imitation alone cannot: the expert
+    never uses the switch."""
+    summary = train(TrainConfig(task="lc_once_switch", method="advisor", total_steps=200_000, eval_every=0,
+                                eval_episodes=50, out_dir=str(tmp_path), progress=False))
+    assert summary["mean_return"] > 0.05 and summary["success_rate"] > 0.1
