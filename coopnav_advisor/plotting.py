@@ -112,8 +112,18 @@ def teacher_level(teacher: str | Path | None = None) -> float | None:
     return evaluation.get("return_mean")
 
 
+def teacher_return_at(visibility: float, teacher: str | Path | None = None,
+                      episodes: int = 1000) -> float:
+    """The teacher's return when it acts on observations of ``visibility``: the imitation gap's
+    other side (what copying the teacher exactly would score)."""
+    from coopnav_advisor.evaluation import evaluate
+    from coopnav_advisor.teachers import load_teacher
+
+    return evaluate(load_teacher(teacher), visibility, episodes=episodes, seed=7)["return_mean"]
+
+
 def plot_groups(groups: list[Group], out: str | Path, teacher_return: float | None = None,
-                title: str | None = None) -> Path:
+                title: str | None = None, teacher_at: dict[float, float] | None = None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -131,6 +141,9 @@ def plot_groups(groups: list[Group], out: str | Path, teacher_return: float | No
         if teacher_return is not None:
             ax.axhline(teacher_return, color="black", ls="--", lw=1.2,
                        label=f"teacher, full visibility ({teacher_return:.0f})")
+        if teacher_at and vis in teacher_at and not math.isinf(vis):
+            ax.axhline(teacher_at[vis], color="black", ls=":", lw=1.2,
+                       label=f"teacher acting at visibility {vis:g} ({teacher_at[vis]:.0f})")
         vis_label = "full" if math.isinf(vis) else f"{vis:g}"
         ax.set_title(title or f"CoopNav, visibility {vis_label}")
         ax.set_xlabel("environment steps (millions)")
@@ -168,12 +181,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--table", action="store_true", help="also print final and 0.2M-step returns")
     parser.add_argument("--teacher", default=None, help="teacher checkpoint whose card gives the dashed level")
     parser.add_argument("--early-step", type=int, default=200_000)
+    parser.add_argument("--no-teacher-at", action="store_true",
+                        help="skip the dotted line of the teacher acting at the students' visibility")
     args = parser.parse_args(argv)
     try:
         groups = group_runs(find_runs(args.runs))
     except (ValueError, FileNotFoundError) as err:
         parser.exit(2, f"coopnav-plot: error: {err}\n")
-    out = plot_groups(groups, args.out, teacher_level(args.teacher))
+    teacher_at = {}
+    if not args.no_teacher_at:
+        teacher_at = {v: teacher_return_at(v, args.teacher) for v in {g.visibility for g in groups}
+                      if not math.isinf(v)}
+    out = plot_groups(groups, args.out, teacher_level(args.teacher), teacher_at=teacher_at)
     print(f"figure written to {out}")
     if args.table:
         print(summary_table(groups, args.early_step))
