@@ -1,0 +1,44 @@
+"""The design's one direction of data flow, checked on the import statements themselves."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "coopnav_advisor"
+
+
+def imports_of(path: Path) -> set[str]:
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def modules(sub: str) -> list[Path]:
+    target = PACKAGE / sub
+    return [target] if target.suffix == ".py" else sorted(target.rglob("*.py"))
+
+
+LEARNING = ("torch", "coopnav_advisor.maddpg", "coopnav_advisor.ppo", "coopnav_advisor.critics",
+            "coopnav_advisor.losses", "coopnav_advisor.actors", "coopnav_advisor.teachers")
+
+
+@pytest.mark.parametrize("sub, forbidden", [
+    ("envs", LEARNING),
+    ("grid", LEARNING),
+    ("losses.py", ("coopnav_advisor", "numpy")),
+    ("critics", ("coopnav_advisor",)),
+    ("maddpg", ("coopnav_advisor.ppo",)),
+    ("ppo", ("coopnav_advisor.maddpg",)),
+    ("actors.py", ("coopnav_advisor.maddpg", "coopnav_advisor.ppo")),
+    ("evaluation.py", ("coopnav_advisor.maddpg", "coopnav_advisor.ppo")),
+    ("teachers", ("coopnav_advisor.maddpg", "coopnav_advisor.ppo")),
+])
+def test_imports_flow_one_way(sub, forbidden):
+    for path in modules(sub):
+        bad = {name for name in imports_of(path) for f in forbidden if name == f or name.startswith(f + ".")}
+        assert not bad, f"{path.relative_to(PACKAGE.parent)} imports {sorted(bad)}"
