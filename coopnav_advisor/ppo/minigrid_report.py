@@ -2,11 +2,12 @@
 
     python -m coopnav_advisor.ppo.minigrid_report [--runs-dir runs/minigrid] [--results-dir results/minigrid]
 
-Copies each finished run's small files (config.json, metrics.csv, eval.csv, summary.json) from
+Copies each run's small files (config.json, metrics.csv, eval.csv, summary.json) from
 ``runs-dir/<name>/`` to ``results-dir/runs/<name>/`` and writes ``summary.csv``, ``table.md``
 (final evaluation reward per task and method, mean over seeds, next to the paper's Table A.5)
 and ``learning_curves.png`` (training reward of finished episodes per update, smoothed, one
-panel per task).
+panel per task). Runs stopped before their end (no ``summary.json``) are included with their
+training curve and marked "stopped".
 """
 
 from __future__ import annotations
@@ -39,15 +40,26 @@ METHOD_ORDER = ("advisor", "ppo", "bc", "dagger", "bc_then_ppo")
 def collect(runs_dir: str, results_dir: str) -> list[dict]:
     """Copy finished runs' small files and return their summaries (with config and curves)."""
     rows = []
-    for summary_path in sorted(Path(runs_dir).glob("*/summary.json")):
-        src = summary_path.parent
+    for config_path in sorted(Path(runs_dir).glob("*/config.json")):
+        src = config_path.parent
         dest = Path(results_dir) / "runs" / src.name
         dest.mkdir(parents=True, exist_ok=True)
         for name in SMALL_FILES:
-            shutil.copy2(src / name, dest / name)
-        summary = json.loads(summary_path.read_text())
-        summary["config"] = json.loads((src / "config.json").read_text())
-        summary["metrics"] = list(csv.DictReader(open(src / "metrics.csv")))
+            if (src / name).is_file():
+                shutil.copy2(src / name, dest / name)
+        config = json.loads(config_path.read_text())
+        metrics = list(csv.DictReader(open(src / "metrics.csv")))
+        if (src / "summary.json").is_file():
+            summary = json.loads((src / "summary.json").read_text())
+        else:  # stopped before the end: no final evaluation
+            last = metrics[-1] if metrics else {"step": 0, "wall_time": 0}
+            summary = {"name": src.name, "task": config["task"], "method": config["method"], "seed": config["seed"],
+                       "steps": int(last["step"]), "wall_time": float(last["wall_time"]), "mean_return": float("nan"),
+                       "success_rate": float("nan"), "stopped": True}
+        summary["config"], summary["metrics"] = config, metrics
+        rewards = [(int(m["step"]), float(m["mean_reward"])) for m in metrics if m["mean_reward"] != ""]
+        tail = [r for step, r in rewards if step > summary["steps"] - 50_000]
+        summary["train_reward_last_50k"] = float(np.mean(tail)) if tail else float("nan")
         rows.append(summary)
     return rows
 
@@ -62,27 +74,31 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
     if not rows:
         raise FileNotFoundError(f"no finished runs under {runs_dir}")
     out = Path(results_dir)
-    fields = ["name", "task", "method", "seed", "steps", "lr", "alpha", "mean_return", "success_rate",
-              "mean_episode_length", "wall_time", "steps_per_second"]
+    fields = ["name", "task", "method", "seed", "steps", "total_steps", "lr", "alpha", "mean_return", "success_rate",
+              "mean_episode_length", "train_reward_last_50k", "wall_time", "steps_per_second"]
     with open(out / "summary.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fields, extrasaction="ignore")
         writer.writeheader()
         for r in rows:
-            writer.writerow({**r, "lr": r["config"]["lr"], "alpha": r["config"]["alpha"]})
+            writer.writerow({**r, **{k: r["config"][k] for k in ("lr", "alpha", "total_steps")}})
 
     groups: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for r in rows:
         groups[(r["task"], r["method"])].append(r)
     order = {m: k for k, m in enumerate(METHOD_ORDER)}
     keys = sorted(groups, key=lambda k: (k[0], order.get(k[1], 99), k[1]))
-    lines = ["| task | method | seeds | steps | final eval reward (mean ± sd) | success rate | paper Table A.5 "
-             "| wall time per run (min) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | method | seeds | steps trained | final eval reward (mean ± sd) | eval success rate "
+             "| training reward, last 50k steps | paper Table A.5 | wall time per run (min) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for task, method in keys:
         g = groups[(task, method)]
         rets = np.array([r["mean_return"] for r in g])
         paper = PAPER_TABLE_A5.get(task, {}).get(method, "")
-        lines.append(f"| {task} | {method} | {len(g)} | {g[0]['steps']:,} | {rets.mean():.3f} ± {rets.std():.3f} | "
-                     f"{np.mean([r['success_rate'] for r in g]):.2f} | {paper} | "
+        steps = ", ".join(f"{r['steps']:,}" + (" (stopped)" if r.get("stopped") else "") for r in g)
+        final = "not evaluated (stopped)" if np.isnan(rets).all() else f"{np.nanmean(rets):.3f} ± {np.nanstd(rets):.3f}"
+        lines.append(f"| {task} | {method} | {len(g)} | {steps} | {final} | "
+                     f"{np.nanmean([r['success_rate'] for r in g]):.2f} | "
+                     f"{np.nanmean([r['train_reward_last_50k'] for r in g]):.3f} | {paper} | "
                      f"{np.mean([r['wall_time'] for r in g]) / 60:.1f} |")
     table = "\n".join(lines)
     (out / "table.md").write_text(table + "\n")
@@ -99,7 +115,8 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
                 rew = np.array([float(row["mean_reward"]) for row in m])
                 k = min(25, len(rew)) or 1
                 smooth = np.convolve(rew, np.ones(k) / k, mode="valid")
-                ax.plot(steps[k - 1:], smooth, label=f"{method} s{r['seed']} (final eval {r['mean_return']:.2f})")
+                end = "stopped" if r.get("stopped") else f"final eval {r['mean_return']:.2f}"
+                ax.plot(steps[k - 1:], smooth, label=f"{method} s{r['seed']} ({end})")
         ax.set_title(task)
         ax.set_xlabel("environment steps")
         ax.set_ylabel("training episode reward (smoothed)")
