@@ -164,6 +164,10 @@ def expert_action_from_table(dist: np.ndarray, types: np.ndarray, x: int, y: int
     return LEFT if left <= right else RIGHT
 
 
+def _no_obs() -> dict:
+    return {"image": None}
+
+
 class BatchedCrossing:
     """``num_envs`` MiniGrid crossing episodes stepped together (no automatic reset).
 
@@ -316,19 +320,18 @@ class BatchedCrossing:
         switch, lights, out = self.switch, self.lights, self._obs
         for i, env in enumerate(self.envs):
             ai = int(a[i])
-            if ai == SWITCH:
-                obs, r, term, trunc, _ = env.step(_MINIGRID_DONE)
-            else:
-                obs, r, term, trunc, _ = env.step(ai)
+            if switch is not None:
+                lights[i] = (lights[i] or ai == SWITCH) if switch == "once" else ai == SWITCH
+                if not lights[i]:
+                    # a dark step needs no view: skip MiniGrid's gen_obs (most of a step's cost)
+                    env.gen_obs = _no_obs
+            obs, r, term, trunc, _ = env.step(_MINIGRID_DONE if ai == SWITCH else ai)
             rewards[i], terminated[i], truncated[i] = r, term, trunc
-            if switch is None:
-                out[i] = obs["image"]
+            if switch is not None and not lights[i]:
+                del env.gen_obs  # back to MiniGrid's own method
+                out[i] = self._dark
             else:
-                if switch == "once":
-                    lights[i] |= ai == SWITCH
-                else:
-                    lights[i] = ai == SWITCH
-                out[i] = obs["image"] if lights[i] else self._dark
+                out[i] = obs["image"]
         self._expert_cache = None
         return out.copy(), rewards, terminated, truncated, {}
 
