@@ -51,11 +51,15 @@ def collect(runs_dir: str, results_dir: str) -> list[dict]:
         metrics = list(csv.DictReader(open(src / "metrics.csv")))
         if (src / "summary.json").is_file():
             summary = json.loads((src / "summary.json").read_text())
-        else:  # stopped before the end: no final evaluation
+        else:  # stopped before the end: no final evaluation; use its last periodic one, if any
             last = metrics[-1] if metrics else {"step": 0, "wall_time": 0}
+            evals = list(csv.DictReader(open(src / "eval.csv"))) if (src / "eval.csv").is_file() else []
             summary = {"name": src.name, "task": config["task"], "method": config["method"], "seed": config["seed"],
                        "steps": int(last["step"]), "wall_time": float(last["wall_time"]), "mean_return": float("nan"),
                        "success_rate": float("nan"), "stopped": True}
+            if evals:
+                summary.update(mean_return=float(evals[-1]["mean_return"]),
+                               success_rate=float(evals[-1]["success_rate"]), eval_step=int(evals[-1]["step"]))
         summary["config"], summary["metrics"] = config, metrics
         rewards = [(int(m["step"]), float(m["mean_reward"])) for m in metrics if m["mean_reward"] != ""]
         tail = [r for step, r in rewards if step > summary["steps"] - 50_000]
@@ -75,7 +79,7 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
         raise FileNotFoundError(f"no finished runs under {runs_dir}")
     out = Path(results_dir)
     fields = ["name", "task", "method", "seed", "steps", "total_steps", "lr", "alpha", "mean_return", "success_rate",
-              "mean_episode_length", "train_reward_last_50k", "wall_time", "steps_per_second"]
+              "mean_episode_length", "eval_step", "train_reward_last_50k", "wall_time", "steps_per_second"]
     with open(out / "summary.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fields, extrasaction="ignore")
         writer.writeheader()
@@ -88,17 +92,30 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
     order = {m: k for k, m in enumerate(METHOD_ORDER)}
     keys = sorted(groups, key=lambda k: (k[0], order.get(k[1], 99), k[1]))
     lines = ["| task | method | seeds | steps trained | final eval reward (mean ± sd) | eval success rate "
-             "| training reward, last 50k steps | paper Table A.5 | wall time per run (min) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| training reward, last 50k steps | training reward at the task's common budget "
+             "| paper Table A.5 | wall time per run (min) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    budget = {task: min(r["steps"] for r in rows if r["task"] == task) for task in {r["task"] for r in rows}}
+
+    def window(r: dict, end: int) -> float:  # mean training reward of updates in (end - 50k, end]
+        vals = [float(m["mean_reward"]) for m in r["metrics"]
+                if m["mean_reward"] != "" and end - 50_000 < int(m["step"]) <= end]
+        return float(np.mean(vals)) if vals else float("nan")
+
     for task, method in keys:
         g = groups[(task, method)]
         rets = np.array([r["mean_return"] for r in g])
         paper = PAPER_TABLE_A5.get(task, {}).get(method, "")
         steps = ", ".join(f"{r['steps']:,}" + (" (stopped)" if r.get("stopped") else "") for r in g)
         final = "not evaluated (stopped)" if np.isnan(rets).all() else f"{np.nanmean(rets):.3f} ± {np.nanstd(rets):.3f}"
+        at = sorted({r["eval_step"] for r in g if "eval_step" in r})
+        if at:
+            final += " (eval at " + ", ".join(f"{s:,}" for s in at) + " steps)"
         lines.append(f"| {task} | {method} | {len(g)} | {steps} | {final} | "
                      f"{np.nanmean([r['success_rate'] for r in g]):.2f} | "
-                     f"{np.nanmean([r['train_reward_last_50k'] for r in g]):.3f} | {paper} | "
+                     f"{np.nanmean([r['train_reward_last_50k'] for r in g]):.3f} | "
+                     f"{np.nanmean([window(r, budget[task]) for r in g]):.3f} (steps {budget[task] - 50_000:,}"
+                     f"-{budget[task]:,}) | {paper} | "
                      f"{np.mean([r['wall_time'] for r in g]) / 60:.1f} |")
     table = "\n".join(lines)
     (out / "table.md").write_text(table + "\n")
