@@ -8,7 +8,8 @@ Prints, in one process and one torch thread:
      action every step (the expert's BFS table is built once per episode);
   3. ``advisor-grid-train``'s loop (``train``) on the task: end-to-end environment steps per
      second and the implied wall time per 1M steps.
-Numbers depend on the machine's load; run it on an idle machine to compare.
+Each row gives steps per second of wall time and of this process's CPU time (one thread; the
+CPU figure is what a dedicated core would give, and barely moves with the machine's load).
 """
 
 from __future__ import annotations
@@ -23,42 +24,51 @@ import torch
 from coopnav_advisor.grid.crossing import CROSSING_TASKS, BatchedCrossing
 
 
-def minigrid_speed(task: str, steps: int) -> float:
+def _timed(fn) -> tuple[float, float]:
+    """(wall seconds, process CPU seconds) of ``fn()``."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def minigrid_speed(task: str, steps: int) -> tuple[int, float, float]:
     from minigrid.envs.crossing import CrossingEnv
 
     c = CROSSING_TASKS[task]
     env = CrossingEnv(size=c["size"], num_crossings=c["num_crossings"], obstacle_type=c["obstacle"])
     env.reset(seed=0)
     actions = np.random.default_rng(0).integers(0, 3, steps)
-    start = time.perf_counter()
-    for a in actions:
-        _, _, term, trunc, _ = env.step(int(a))
-        if term or trunc:
-            env.reset()
-    return steps / (time.perf_counter() - start)
+
+    def loop():
+        for a in actions:
+            _, _, term, trunc, _ = env.step(int(a))
+            if term or trunc:
+                env.reset()
+    return (steps, *_timed(loop))
 
 
-def batched_speed(task: str, steps: int, expert: bool, num_envs: int = 20) -> float:
+def batched_speed(task: str, steps: int, expert: bool, num_envs: int = 20) -> tuple[int, float, float]:
     env = BatchedCrossing.from_task(task, num_envs, seed=0)
     env.reset()
     actions = np.random.default_rng(0).integers(0, env.num_actions, (steps // num_envs, num_envs))
-    start = time.perf_counter()
-    for a in actions:
-        if expert:
-            env.expert_actions()
-        _, _, term, trunc, _ = env.step(a)
-        env.reset_done(term | trunc)
-    return actions.size / (time.perf_counter() - start)
+    def loop():
+        for a in actions:
+            if expert:
+                env.expert_actions()
+            _, _, term, trunc, _ = env.step(a)
+            env.reset_done(term | trunc)
+    return (actions.size, *_timed(loop))
 
 
-def train_speed(task: str, steps: int, method: str) -> float:
+def train_speed(task: str, steps: int, method: str) -> tuple[int, float, float]:
     from coopnav_advisor.ppo import TrainConfig, train
 
     with tempfile.TemporaryDirectory() as tmp:
-        summary = train(TrainConfig(task=task, method=method, total_steps=steps, eval_every=0, eval_episodes=1,
-                                    max_steps=None, out_dir=tmp, progress=False))
-    # summary["wall_time"] includes one 1-episode evaluation; negligible against the training loop
-    return summary["steps"] / summary["wall_time"]
+        cfg = TrainConfig(task=task, method=method, total_steps=steps, eval_every=0, eval_episodes=1,
+                          out_dir=tmp, progress=False)
+        # includes one 1-episode evaluation and the run's file output; small against the loop
+        wall, cpu = _timed(lambda: train(cfg))
+    return (cfg.resolved().total_steps, wall, cpu)
 
 
 def main() -> None:
@@ -79,9 +89,9 @@ def main() -> None:
         (f"train() {args.method}, 20 envs x 100 steps, 4 epochs x 2 minibatches",
          train_speed(args.task, args.train_steps, args.method)),
     ]
-    print(f"{'':72s} {'steps/s':>9s} {'min per 1M':>11s}")
-    for name, sps in rows:
-        print(f"{name:72s} {sps:9.0f} {1e6 / sps / 60:11.1f}")
+    print(f"{'':72s} {'steps/s':>9s} {'min per 1M':>11s} {'CPU steps/s':>12s} {'CPU min per 1M':>15s}")
+    for name, (n, wall, cpu) in rows:
+        print(f"{name:72s} {n / wall:9.0f} {wall / n * 1e6 / 60:11.1f} {n / cpu:12.0f} {cpu / n * 1e6 / 60:15.1f}")
 
 
 if __name__ == "__main__":
