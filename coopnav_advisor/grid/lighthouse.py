@@ -72,6 +72,8 @@ ACTION_DELTAS = np.array([(1, 0), (0, 1), (-1, 0), (0, -1)], dtype=np.int64)
 NEXT_CORNER = np.array([1, 3, 0, 2], dtype=np.int64)
 PREV_CORNER = np.array([2, 0, 3, 1], dtype=np.int64)
 _CYCLE = (0, 1, 3, 2)
+_CORNER_IDS = np.arange(4)[None]
+_FAR = np.iinfo(np.int64).max
 OBS_SIZE = 4**4 * 5 * 5
 
 __all__ = [
@@ -152,6 +154,8 @@ class BatchedLighthouse:
         self.t = np.zeros(n, dtype=np.int64)
         self.last_action = np.full(n, NO_ACTION, dtype=np.int64)
         self.done = np.ones(n, dtype=bool)
+        self._tuples: np.ndarray | None = None
+        self._rows = np.arange(n)
 
     # -- state ----------------------------------------------------------------------------------
     def _update_seen(self) -> None:
@@ -171,7 +175,8 @@ class BatchedLighthouse:
             if goals.shape != (self.num_envs,) or ((goals < 0) | (goals > 3)).any():
                 raise ValueError(f"goals must have shape ({self.num_envs},) with values in 0..3, got {goals}")
             self.goal[:] = goals
-            obs = obs_index(self.observation_tuples(self.view_radius))
+            self._tuples = None
+            obs = obs_index(self._student_tuples())
         return obs
 
     def reset_done(self, done: np.ndarray) -> np.ndarray:
@@ -181,30 +186,41 @@ class BatchedLighthouse:
         if k:
             self.pos[done] = 0
             self.goal[done] = self.rng.integers(0, 4, size=k)
-            self.closest[done] = np.iinfo(np.int64).max
+            self.closest[done] = _FAR
             self.t[done] = 0
             self.last_action[done] = NO_ACTION
             self.done[done] = False
             self._update_seen()
-        return obs_index(self.observation_tuples(self.view_radius))
+            self._tuples = None
+        return obs_index(self._student_tuples())
+
+    def _student_tuples(self) -> np.ndarray:
+        """The student's observation tuples, cached until the state changes."""
+        if self._tuples is None:
+            self._tuples = self.observation_tuples(self.view_radius)
+        return self._tuples
 
     def observation_tuples(self, view_radius: int) -> np.ndarray:
         """The (num_envs, 6) observation tuples of an agent with the given view radius."""
         R = self.world_radius
         seen = self.closest <= view_radius  # (n, 4)
-        content = np.where(np.arange(4)[None] == self.goal[:, None], GOAL, WRONG_CORNER)
-        cells = np.clip(self.pos[:, None, :] + view_radius * CORNER_SIGNS[None], -R, R)  # (n, 4, 2)
-        edge = (np.abs(cells) == R).any(-1)
-        corners = np.where(seen, content, np.where(edge, WALL, EMPTY))
+        content = np.where(_CORNER_IDS == self.goal[:, None], GOAL, WRONG_CORNER)
+        # the cell view_radius steps toward each corner, clipped to the grid; on the edge -> WALL
+        cells = self.pos[:, None, :] + view_radius * CORNER_SIGNS[None]  # (n, 4, 2)
+        edge = (np.abs(cells) >= R).any(-1)
+        out = np.empty((self.num_envs, 6), dtype=np.int64)
+        out[:, :4] = np.where(seen, content, np.where(edge, WALL, EMPTY))
         on_edge = np.concatenate([self.pos == R, self.pos == -R], axis=1)  # edges 0..3
         la = self.last_action
-        rows = np.arange(self.num_envs)
-        pushed = (la == NO_ACTION) | on_edge[rows, np.minimum(la, 3)]
-        border = np.where(pushed, la, np.where(on_edge.any(1), on_edge.argmax(1), 4))
-        return np.concatenate([corners, border[:, None], la[:, None]], axis=1)
+        pushed = (la == NO_ACTION) | on_edge[self._rows, np.minimum(la, 3)]
+        out[:, 4] = np.where(pushed, la, np.where(on_edge.any(1), on_edge.argmax(1), 4))
+        out[:, 5] = la
+        return out
 
     def expert_actions(self) -> np.ndarray:
         """The ``f^j`` teacher's action in every environment, (num_envs,) int64."""
+        if self.expert_view_radius == self.view_radius:
+            return expert_action(self._student_tuples())
         return expert_action(self.observation_tuples(self.expert_view_radius))
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -217,15 +233,16 @@ class BatchedLighthouse:
         if self.done.any():
             raise RuntimeError("step() called on a finished episode; call reset_done() first")
         R = self.world_radius
-        self.pos = np.clip(self.pos + ACTION_DELTAS[a], -R, R)
+        self.pos = np.maximum(np.minimum(self.pos + ACTION_DELTAS[a], R), -R)
         self.last_action = a.astype(np.int64)
+        self._tuples = None
         self.t += 1
         self._update_seen()
         terminated = (self.pos == self.corners[self.goal]).all(1)
         truncated = ~terminated & (self.t >= self.max_steps)
         rewards = np.where(terminated, 0.99, np.where(truncated, -1.0, -0.01)).astype(np.float32)
         self.done = terminated | truncated
-        return obs_index(self.observation_tuples(self.view_radius)), rewards, terminated, truncated, {}
+        return obs_index(self._student_tuples()), rewards, terminated, truncated, {}
 
 
 def expert_mean_episode_length(
