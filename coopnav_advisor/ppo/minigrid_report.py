@@ -130,6 +130,8 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
                 m = [row for row in r["metrics"] if row["mean_reward"] != ""]
                 steps = np.array([int(row["step"]) for row in m])
                 rew = np.array([float(row["mean_reward"]) for row in m])
+                if not len(rew):
+                    continue
                 k = min(25, len(rew)) or 1
                 smooth = np.convolve(rew, np.ones(k) / k, mode="valid")
                 end = "stopped" if r.get("stopped") else f"final eval {r['mean_return']:.2f}"
