@@ -127,8 +127,9 @@ def report(task: str, results_dir: str = "results") -> str:
             steps = [int(curves[0][t]["step"]) for t in range(n)]
             metric = "mean_episode_length" if task == "lighthouse" else "mean_return"
             vals = np.array([[float(c[t][metric]) for t in range(n)] for c in curves])
-            ax.plot(steps, vals.mean(0), label=k[-1])
-            ax.fill_between(steps, vals.min(0), vals.max(0), alpha=0.15)
+            color = f"C{order[k[-1]]}"  # one colour per method across panels and tasks
+            ax.plot(steps, vals.mean(0), label=k[-1], color=color)
+            ax.fill_between(steps, vals.min(0), vals.max(0), alpha=0.15, color=color)
         if task == "lighthouse":
             ax.set_title(f"2D-Lighthouse i={panel[0]}, j={panel[1]}")
             ax.set_ylabel("eval mean episode length")
