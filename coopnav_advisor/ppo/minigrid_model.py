@@ -21,6 +21,7 @@ from torch import nn
 from torch.nn.utils.rnn import PackedSequence
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
+from coopnav_advisor.ppo.models import add_policy_heads
 
 __all__ = ["MiniGridActorCritic"]
 
@@ -37,12 +38,7 @@ class MiniGridActorCritic(nn.Module):
         self.register_buffer("offsets", torch.tensor([0, OBS_VOCAB[0], OBS_VOCAB[0] + OBS_VOCAB[1]]),
                              persistent=False)
         self.lstm = nn.LSTM(view * view * 3 * embed_dim, hidden)
-        self.actor = nn.Linear(hidden, num_actions)
-        self.aux_actor = nn.Linear(hidden, num_actions)
-        self.critic = nn.Linear(hidden, 1)
-        for head, gain in ((self.actor, 0.01), (self.aux_actor, 0.01), (self.critic, 1.0)):
-            nn.init.orthogonal_(head.weight, gain)
-            nn.init.zeros_(head.bias)
+        add_policy_heads(self, hidden, num_actions)
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """(B, 2 * hidden): the LSTM's h and c side by side."""

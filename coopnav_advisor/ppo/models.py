@@ -17,6 +17,17 @@ from torch import nn
 __all__ = ["OneHotLinearActorCritic", "LSTMActorCritic", "build_model"]
 
 
+def add_policy_heads(model: nn.Module, hidden: int, num_actions: int) -> None:
+    """The recurrent models' three linear heads on the LSTM output: ``actor``, ADVISOR's
+    ``aux_actor`` and ``critic``, with small orthogonal actor initialisation."""
+    model.actor = nn.Linear(hidden, num_actions)
+    model.aux_actor = nn.Linear(hidden, num_actions)
+    model.critic = nn.Linear(hidden, 1)
+    for head, gain in ((model.actor, 0.01), (model.aux_actor, 0.01), (model.critic, 1.0)):
+        nn.init.orthogonal_(head.weight, gain)
+        nn.init.zeros_(head.bias)
+
+
 class OneHotLinearActorCritic(nn.Module):
     """2D-Lighthouse model: main actor, auxiliary actor and critic, each linear in the one-hot obs.
 
@@ -64,12 +75,7 @@ class LSTMActorCritic(nn.Module):
         self.hidden = hidden
         self.embed = nn.Embedding(obs_size, hidden)
         self.cell = nn.LSTMCell(hidden, hidden)
-        self.actor = nn.Linear(hidden, num_actions)
-        self.aux_actor = nn.Linear(hidden, num_actions)
-        self.critic = nn.Linear(hidden, 1)
-        for head, gain in ((self.actor, 0.01), (self.aux_actor, 0.01), (self.critic, 1.0)):
-            nn.init.orthogonal_(head.weight, gain)
-            nn.init.zeros_(head.bias)
+        add_policy_heads(self, hidden, num_actions)
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """(B, 2 * hidden): the LSTM's h and c side by side."""
