@@ -14,6 +14,7 @@ from coopnav_advisor.ppo import TrainConfig, load_checkpoint, train
 from coopnav_advisor.ppo.cli import config_from_args, main
 from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
 from coopnav_advisor.ppo.models import build_model
+from coopnav_advisor.ppo.recurrence import masked_lstm
 
 
 def _obs(*lead, seed=0):
@@ -60,6 +61,66 @@ def test_unroll_equals_stepping_with_resets():
     # gradients flow to every parameter
     (logits.sum() + aux.sum() + value.sum()).backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
+
+
+def test_masked_lstm_gradients_are_exact():
+    g = torch.Generator().manual_seed(3)
+    T, B, H = 7, 3, 2
+    xw = torch.randn(T, B, 4 * H, dtype=torch.double, generator=g, requires_grad=True)
+    h0, c0 = (torch.randn(B, H, dtype=torch.double, generator=g, requires_grad=True) for _ in range(2))
+    keep = (torch.rand(T, B, 1, generator=g) > 0.3).double()
+    weight_hh = torch.randn(4 * H, H, dtype=torch.double, generator=g, requires_grad=True)
+    assert torch.autograd.gradcheck(masked_lstm, (xw, h0, c0, keep, weight_hh))
+
+
+def test_masked_lstm_matches_nn_lstm_with_resets():
+    """Values and parameter gradients equal nn.LSTM's, run episode segment by episode segment."""
+    torch.manual_seed(1)
+    lstm = torch.nn.LSTM(5, 4)
+    T, B = 12, 3
+    x = torch.randn(T, B, 5)
+    starts = torch.zeros(T, B, dtype=torch.bool)
+    starts[4, 0] = starts[9, 0] = starts[1, 2] = True
+    h0, c0 = torch.randn(B, 4), torch.randn(B, 4)
+    xw = x @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+    out = masked_lstm(xw, h0, c0, (~starts).float().unsqueeze(-1), lstm.weight_hh_l0)
+    out.pow(2).sum().backward()
+    ours = [p.grad.clone() for p in lstm.parameters()]
+    lstm.zero_grad()
+    reference = torch.zeros(T, B, 4)
+    for b in range(B):
+        bounds = [0, *starts[:, b].nonzero().squeeze(-1).tolist(), T]
+        for k, (t0, t1) in enumerate(zip(bounds[:-1], bounds[1:])):
+            if t0 == t1:
+                continue
+            state = (h0[b], c0[b]) if k == 0 and not starts[0, b] else (torch.zeros(4), torch.zeros(4))
+            seg, _ = lstm(x[t0:t1, b], tuple(s[None].contiguous() for s in state))
+            reference[t0:t1, b] = seg
+    reference.pow(2).sum().backward()
+    torch.testing.assert_close(out, reference.detach())
+    for got, want in zip(ours, (p.grad for p in lstm.parameters())):
+        torch.testing.assert_close(got, want)
+
+
+@pytest.mark.parametrize("few_contents", [True, False])
+def test_input_projection_equals_the_dense_layer(few_contents):
+    torch.manual_seed(2)
+    model = MiniGridActorCritic(3)
+    if few_contents:  # a crossing-like observation: 5 distinct cell contents, the per-content path
+        palette = torch.tensor([[0, 0, 0], [1, 0, 0], [2, 5, 0], [9, 0, 0], [8, 1, 0]])
+        obs = palette[torch.randint(0, 5, (40, 7, 7))]
+    else:  # every content possible: the dense path
+        obs = _obs(40)
+    lstm = model.lstm
+    dense = model.encode(obs) @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+    torch.testing.assert_close(model.input_projection(obs), dense, atol=1e-5, rtol=1e-5)
+    weights = torch.randn(40, dense.shape[1])
+    (dense * weights).sum().backward()
+    want = [p.grad.clone() for p in (model.embed.weight, lstm.weight_ih_l0, lstm.bias_ih_l0)]
+    model.zero_grad()
+    (model.input_projection(obs) * weights).sum().backward()
+    for got, w in zip((model.embed.weight.grad, lstm.weight_ih_l0.grad, lstm.bias_ih_l0.grad), want):
+        torch.testing.assert_close(got, w, atol=1e-4, rtol=1e-4)
 
 
 def _tiny(task: str, method: str, tmp_path, **kw) -> TrainConfig:

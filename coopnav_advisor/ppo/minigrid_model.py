@@ -7,21 +7,30 @@ distinct "lights out" codes), giving 7x7x24 = 1176 features; these feed a single
 actor, critic).
 
 Same interface as ``coopnav_advisor.ppo.models`` (``initial_state``, ``step``, ``unroll``), with
-observations (B, 7, 7, 3) per step and (T, B, 7, 7, 3) per rollout. For speed, ``unroll`` cuts
-each env's rollout into its episode segments (the state is reset at every episode start) and runs
-them all through ``nn.LSTM`` as one packed batch, so that the time loop runs in C++ rather than
-in Python; the result is identical to stepping the cell with resets.
+observations (B, 7, 7, 3) per step and (T, B, 7, 7, 3) per rollout.
+
+Two exact rewrites make ``unroll`` (the PPO update's forward and backward) about 3x faster on CPU
+than ``nn.LSTM`` over a PackedSequence, with the same parameters (``nn.LSTM``'s) and the same
+values up to float rounding:
+
+- The input layer, ``W_ih @ concat(embeddings)``, is a sum over the 49 cells of
+  ``W_ih[:, cell] @ embedding(cell's content)``. A crossing observation holds only a handful of
+  distinct cell contents (unseen, empty, wall, lava, goal, lights out), so ``input_projection``
+  computes one 4H-vector per (cell, distinct content) and sums the ones each observation uses, a
+  matrix product about 1176 / (49 x #contents) times smaller than the dense one. When a batch has
+  too many distinct contents to gain (e.g. random test inputs) it uses the dense product.
+- The recurrence with episode resets runs in ``coopnav_advisor.ppo.recurrence.masked_lstm``, whose
+  backward pass is hand-written.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from torch import nn
-from torch.nn.utils.rnn import PackedSequence
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 from coopnav_advisor.ppo.models import add_policy_heads
+from coopnav_advisor.ppo.recurrence import masked_lstm
 
 __all__ = ["MiniGridActorCritic"]
 
@@ -37,6 +46,7 @@ class MiniGridActorCritic(nn.Module):
         self.embed = nn.Embedding(sum(OBS_VOCAB), embed_dim)
         self.register_buffer("offsets", torch.tensor([0, OBS_VOCAB[0], OBS_VOCAB[0] + OBS_VOCAB[1]]),
                              persistent=False)
+        self.num_contents = OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2]  # possible (type, colour, state)
         self.lstm = nn.LSTM(view * view * 3 * embed_dim, hidden)
         add_policy_heads(self, hidden, num_actions)
 
@@ -45,11 +55,42 @@ class MiniGridActorCritic(nn.Module):
         return torch.zeros(batch, 2 * self.hidden)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """(..., 7, 7, 3) int -> (..., 1176) concatenated cell embeddings."""
+        """(..., 7, 7, 3) int -> (..., 1176) concatenated cell embeddings (the LSTM's input)."""
         return self.embed(obs + self.offsets).flatten(-4)
+
+    def input_projection(self, obs: torch.Tensor) -> torch.Tensor:
+        """(N, 7, 7, 3) int -> (N, 4H): ``encode(obs) @ W_ih^T + b_ih + b_hh``, the LSTM's gate inputs."""
+        lstm = self.lstm
+        bias = lstm.bias_ih_l0 + lstm.bias_hh_l0
+        N, cells = obs.shape[0], obs.shape[1] * obs.shape[2]
+        # each cell's content as one code, then the distinct codes numbered 0..U-1 (no sort needed)
+        code = ((obs[..., 0] * OBS_VOCAB[1] + obs[..., 1]) * OBS_VOCAB[2] + obs[..., 2]).reshape(N, cells)
+        present = torch.zeros(self.num_contents, dtype=torch.bool)
+        present[code] = True
+        content_codes = present.nonzero().squeeze(-1)
+        which = (present.cumsum(0) - 1)[code]  # (N, cells) index into content_codes
+        contents = torch.stack([content_codes // (OBS_VOCAB[1] * OBS_VOCAB[2]),
+                                content_codes // OBS_VOCAB[2] % OBS_VOCAB[1], content_codes % OBS_VOCAB[2]], -1)
+        if contents.shape[0] * cells >= lstm.input_size:  # no gain: the dense product
+            return torch.addmm(bias, self.encode(obs), lstm.weight_ih_l0.t())
+        # per_cell[c, u] = W_ih[:, cell c] @ concat(embeddings of content u), c-major like ``encode``
+        w = lstm.weight_ih_l0.view(lstm.weight_ih_l0.shape[0], cells, 3, self.embed.embedding_dim)
+        per_cell = torch.einsum("hckd,ukd->cuh", w, self.embed(contents + self.offsets))
+        U = contents.shape[0]
+        uses = torch.zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
+        uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
+        return torch.addmm(bias, uses, per_cell.reshape(cells * U, -1))
 
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
+
+    def _run(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Hidden outputs (T, B, H) from ``state``, the state zeroed at every episode start."""
+        T, B = obs.shape[:2]
+        xw = self.input_projection(obs.reshape(T * B, *obs.shape[2:])).view(T, B, -1)
+        keep = (~starts).to(xw.dtype).unsqueeze(-1)
+        h0, c0 = state.split(self.hidden, dim=-1)
+        return masked_lstm(xw, h0, c0, keep, self.lstm.weight_hh_l0)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
         keep = (~starts).unsqueeze(-1).to(state.dtype)
@@ -58,24 +99,4 @@ class MiniGridActorCritic(nn.Module):
         return (*self.heads(out[0]), torch.cat([h[0], c[0]], dim=-1))
 
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
-        T, B = obs.shape[:2]
-        # episode segments, env by env: (env, first step, length); a segment that starts at t = 0
-        # without an episode start continues from ``state``, every other one starts from zeros
-        st = starts.numpy().T.copy()  # (B, T)
-        first = ~st[:, 0]
-        st[:, 0] = True
-        seg_env, seg_t0 = np.nonzero(st)
-        seg_end = np.append(seg_t0[1:], T)
-        seg_end[np.append(seg_env[1:] != seg_env[:-1], True)] = T
-        lengths = seg_end - seg_t0
-        order = np.argsort(-lengths, kind="stable")  # a PackedSequence wants longest first
-        seg_env, seg_t0, lengths = seg_env[order], seg_t0[order], lengths[order]
-        # packed layout: time-major, at each time the segments still running (a prefix)
-        step, seg = np.nonzero(np.arange(lengths[0])[:, None] < lengths[None, :])
-        rows = torch.from_numpy((seg_t0[seg] + step) * B + seg_env[seg])
-        batch_sizes = torch.from_numpy(np.bincount(step))
-        continued = torch.from_numpy(first[seg_env] & (seg_t0 == 0)).unsqueeze(-1).to(state.dtype)
-        h0, c0 = (state[torch.from_numpy(seg_env)] * continued).split(self.hidden, dim=-1)
-        out, _ = self.lstm(PackedSequence(self.encode(obs.reshape(T * B, *obs.shape[2:])[rows]), batch_sizes), (h0[None].contiguous(), c0[None].contiguous()))
-        h = out.data.new_zeros(T * B, self.hidden).index_put((rows,), out.data)
-        return self.heads(h.view(T, B, self.hidden))
+        return self.heads(self._run(obs, starts, state))

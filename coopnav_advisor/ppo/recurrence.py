@@ -1,0 +1,86 @@
+"""An LSTM over a rollout with episode resets, with a hand-written backward pass.
+
+``masked_lstm`` runs the recurrence of ``torch.nn.LSTM`` (gate order i, f, g, o) over T steps,
+zeroing the state before every step where ``keep`` is 0 (an episode start), and returns every
+step's hidden output. It takes the input projection ``x @ W_ih^T + b_ih + b_hh`` already computed
+for all steps, as one large matrix product outside the loop.
+
+Why not ``nn.LSTM`` with a PackedSequence: on CPU the packed path slices its input step by step,
+and autograd's backward of each slice allocates and zero-fills a tensor the size of the whole
+input, so the backward of a 100-step rollout spends most of its time in ``fill_``; and a Python
+loop of cell steps pays autograd's per-node cost ~12 times per step. Here the forward loop keeps
+the gates it needs, and the backward loop is a dozen small tensor ops per step with no graph;
+``W_hh``'s gradient is one matrix product over all steps. ``tests/test_minigrid_ppo.py`` checks
+values and gradients against ``nn.LSTM`` and ``torch.autograd.gradcheck``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["masked_lstm"]
+
+
+class _MaskedLSTM(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
+                weight_hh: torch.Tensor) -> torch.Tensor:
+        T, B, four_h = xw.shape
+        H = four_h // 4
+        w_t = weight_hh.t()
+        h_prev = xw.new_empty(T, B, H)  # the state each step starts from (after its reset)
+        c_prev = xw.new_empty(T, B, H)
+        gates = xw.new_empty(T, B, four_h)  # activated: sigmoid(i), sigmoid(f), tanh(g), sigmoid(o)
+        tanh_c = xw.new_empty(T, B, H)
+        out = xw.new_empty(T, B, H)
+        h, c = h0, c0
+        for t in range(T):
+            h = torch.mul(h, keep[t], out=h_prev[t])
+            c = torch.mul(c, keep[t], out=c_prev[t])
+            g = torch.addmm(xw[t], h, w_t, out=gates[t])
+            torch.sigmoid_(g[:, : 2 * H])
+            torch.tanh_(g[:, 2 * H : 3 * H])
+            torch.sigmoid_(g[:, 3 * H :])
+            i, f, gg, o = g.split(H, dim=-1)
+            c = torch.addcmul(f * c, i, gg)
+            torch.tanh(c, out=tanh_c[t])
+            h = torch.mul(o, tanh_c[t], out=out[t])
+        ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):
+        h_prev, c_prev, gates, tanh_c, keep, weight_hh = ctx.saved_tensors
+        T, B, H = h_prev.shape
+        grad_gates = torch.empty_like(gates)
+        dh_next = grad_out.new_zeros(B, H)
+        dc_next = grad_out.new_zeros(B, H)
+        for t in reversed(range(T)):
+            i, f, gg, o = gates[t].split(H, dim=-1)
+            dh = grad_out[t] + dh_next
+            dc = dc_next + dh * o * (1.0 - tanh_c[t] * tanh_c[t])
+            di, df, dg, do = grad_gates[t].split(H, dim=-1)
+            torch.mul(dc * gg, i * (1.0 - i), out=di)
+            torch.mul(dc * c_prev[t], f * (1.0 - f), out=df)
+            torch.mul(dc * i, 1.0 - gg * gg, out=dg)
+            torch.mul(dh * tanh_c[t], o * (1.0 - o), out=do)
+            # the reset at step t cuts the gradient flowing to the previous step
+            dh_next = (grad_gates[t] @ weight_hh) * keep[t]
+            dc_next = dc * f * keep[t]
+        grad_weight_hh = grad_gates.reshape(T * B, -1).t() @ h_prev.reshape(T * B, H)
+        return grad_gates, dh_next, dc_next, None, grad_weight_hh
+
+
+def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
+                weight_hh: torch.Tensor) -> torch.Tensor:
+    """Hidden outputs (T, B, H) of an LSTM whose state is zeroed wherever ``keep`` is 0.
+
+    ``xw`` (T, B, 4H): input projection plus both biases, gates in ``nn.LSTM``'s order i, f, g, o;
+    ``h0``, ``c0`` (B, H): the state before step 0; ``keep`` (T, B, 1): 0 at episode starts, else 1
+    (same dtype as ``xw``); ``weight_hh`` (4H, H): ``nn.LSTM.weight_hh_l0``. Differentiable in
+    ``xw``, ``h0``, ``c0`` and ``weight_hh``.
+    """
+    if xw.dim() != 3 or xw.shape[-1] != 4 * weight_hh.shape[1] or weight_hh.shape[0] != xw.shape[-1]:
+        raise ValueError(f"xw must be (T, B, 4H) with weight_hh (4H, H); got {tuple(xw.shape)} and "
+                         f"{tuple(weight_hh.shape)}")
+    return _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh)
