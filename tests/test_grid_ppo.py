@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from coopnav_advisor.checkpoint import CheckpointError
 from coopnav_advisor.losses import cross_entropy
 from coopnav_advisor.ppo import TrainConfig, compose_policy_loss, load_checkpoint, stage_at, train
 from coopnav_advisor.ppo.cli import config_from_args
@@ -225,10 +226,15 @@ def test_checkpoint_round_trip_and_corruption(tmp_path):
     assert loaded.method == "advisor"
     state = torch.load(path, weights_only=True)
     assert all(torch.equal(state[k], v) for k, v in model.state_dict().items())
-    path.with_suffix(".json").write_text("{not json")
-    with pytest.raises(ValueError, match="corrupt"):
+    card = json.loads(path.with_suffix(".json").read_text())
+    assert card["kind"] == "grid_ppo_model" and card["config"]["method"] == "advisor"
+    path.with_suffix(".json").write_text(json.dumps({**card, "kind": "coopnav_actor"}))
+    with pytest.raises(CheckpointError, match="'coopnav_actor', not a grid-task model"):
         load_checkpoint(path)
-    with pytest.raises(FileNotFoundError):
+    path.with_suffix(".json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        load_checkpoint(path)
+    with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
 
 

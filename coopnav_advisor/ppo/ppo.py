@@ -16,15 +16,17 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from coopnav_advisor import checkpoint
 from coopnav_advisor.grid import make_batched
 from coopnav_advisor.grid.lighthouse import expert_mean_episode_length
 from coopnav_advisor.ppo.config import TrainConfig
 from coopnav_advisor.ppo.models import build_model
 from coopnav_advisor.ppo.routines import compose_policy_loss, stage_at
 
-__all__ = ["train", "evaluate", "save_checkpoint", "load_checkpoint", "CHECKPOINT_FORMAT"]
+__all__ = ["train", "evaluate", "save_checkpoint", "load_checkpoint", "CHECKPOINT_FORMAT", "GRID_KIND"]
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = checkpoint.FORMAT_VERSION  # kept for older imports
+GRID_KIND = "grid_ppo_model"
 METRIC_FIELDS = [
     "step", "wall_time", "stage", "teacher_forcing", "mean_reward", "mean_episode_length", "episodes",
     "policy_loss", "value_loss", "entropy", "il_loss", "aux_loss", "advisor_weight_mean", "clip",
@@ -74,38 +76,28 @@ def evaluate(
     }
 
 
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def save_checkpoint(path: Path, model: nn.Module, config: TrainConfig, metrics: dict[str, Any]) -> None:
     """Write ``path`` (.pt state_dict) and its JSON card (.json), each atomically."""
-    path = Path(path)
-    _atomic_write(path, lambda p: torch.save(model.state_dict(), p))
-    card = {"format_version": CHECKPOINT_FORMAT, "config": asdict(config), "metrics": metrics,
-            "state_dict": path.name}
-    _atomic_write(path.with_suffix(".json"), lambda p: p.write_text(json.dumps(card, indent=2)))
+    checkpoint.save_checkpoint(path, model.state_dict(),
+                               {"kind": GRID_KIND, "config": asdict(config), "metrics": metrics})
 
 
 def load_checkpoint(path: str | os.PathLike) -> tuple[nn.Module, TrainConfig]:
-    """Rebuild the model of a checkpoint written by ``save_checkpoint``; returns (model, config)."""
-    path = Path(path)
-    card_path = path.with_suffix(".json")
-    if not path.is_file() or not card_path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} or its card {card_path} is missing")
+    """Rebuild the model of a checkpoint written by ``save_checkpoint``; returns (model, config).
+
+    Raises ``coopnav_advisor.checkpoint.CheckpointError`` (a ValueError) for a missing, corrupt or
+    foreign file.
+    """
+    state_dict, card = checkpoint.load_checkpoint(path)
+    if card.get("kind", GRID_KIND) != GRID_KIND:  # cards written before "kind" existed have none
+        raise checkpoint.CheckpointError(f"checkpoint {path} is a {card['kind']!r}, not a grid-task model")
     try:
-        card = json.loads(card_path.read_text())
         config = TrainConfig(**card["config"]).resolved()
-        state_dict = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # corrupt card or state_dict
-        raise ValueError(f"checkpoint {path} is corrupt: {exc}") from exc
-    if card.get("format_version") != CHECKPOINT_FORMAT:
-        raise ValueError(f"checkpoint {path} has format {card.get('format_version')}, expected {CHECKPOINT_FORMAT}")
-    env = make_batched(config.task, 1, **config.env_kwargs())
-    model = build_model(config.task, env.observation_size, env.num_actions)
-    model.load_state_dict(state_dict)
+        env = make_batched(config.task, 1, **config.env_kwargs())
+        model = build_model(config.task, env.observation_size, env.num_actions)
+        model.load_state_dict(state_dict)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        raise checkpoint.CheckpointError(f"checkpoint {path} is corrupt: {exc}") from exc
     return model.eval(), config
 
 
@@ -314,5 +306,5 @@ def train(config: TrainConfig) -> dict[str, Any]:
         summary["student_view_expert_mean_episode_length"] = expert_mean_episode_length(
             cfg.world_radius, cfg.view_radius, cfg.max_steps)
     save_checkpoint(run_dir / "checkpoints" / "final.pt", model, cfg, summary)
-    _atomic_write(run_dir / "summary.json", lambda p: p.write_text(json.dumps(summary, indent=2)))
+    checkpoint.atomic_write_json(run_dir / "summary.json", summary)
     return summary
