@@ -56,17 +56,24 @@ def test_task_table_matches_the_paper():
 
 
 @pytest.mark.parametrize("obstacle", ["lava", "wall"])
-def test_base_variant_is_minigrid_step_for_step(obstacle):
-    """Observations, rewards and episode ends equal MiniGrid's own CrossingEnv on the same layout."""
-    env = BatchedCrossing(1, obstacle=obstacle, size=9, num_crossings=2, max_steps=40, seed=3)
+@pytest.mark.parametrize("size, crossings", [(9, 2), (9, 4), (15, 7), (25, 10)])
+def test_base_variant_is_minigrid_step_for_step(obstacle, size, crossings):
+    """Observations, rewards and episode ends equal MiniGrid's own CrossingEnv on the same layout.
+
+    The views are computed in numpy from the layout; this compares them with MiniGrid's gen_obs on
+    every step (walls occlude, lava does not; cells outside the grid read as walls).
+    """
+    max_steps = 60
+    env = BatchedCrossing(1, obstacle=obstacle, size=size, num_crossings=crossings, max_steps=max_steps, seed=3)
     obs = env.reset()
-    ref = CrossingEnv(size=9, num_crossings=2, obstacle_type=obstacle, max_steps=40)
+    ref = CrossingEnv(size=size, num_crossings=crossings, obstacle_type=obstacle, max_steps=max_steps)
     ref_obs, _ = ref.reset(seed=int(np.random.default_rng(3).integers(0, 2**31 - 1)))
     rng = np.random.default_rng(0)
-    episodes = 0
-    for _ in range(300):
+    episodes = hidden = 0
+    for _ in range(600):
         np.testing.assert_array_equal(obs[0], ref_obs["image"])
-        a = int(rng.integers(3))
+        hidden += int((obs[0][..., 0] == 0).sum())
+        a = int(rng.choice(3, p=[0.2, 0.2, 0.6]))  # mostly forward, to see many positions
         obs, r, term, trunc, _ = env.step(np.array([a]))
         ref_obs, ref_r, ref_term, ref_trunc, _ = ref.step(a)
         assert (r[0], term[0], trunc[0]) == (pytest.approx(ref_r), ref_term, ref_trunc)
@@ -74,11 +81,28 @@ def test_base_variant_is_minigrid_step_for_step(obstacle):
             episodes += 1
             obs = env.reset_done(term | trunc)
             ref_obs, _ = ref.reset()  # both continue their own layout stream
-    assert episodes >= 3
+    assert episodes >= 5
+    if obstacle == "wall":
+        assert hidden > 0  # occlusion was exercised
+
+
+def test_views_match_minigrid_in_every_direction_and_position():
+    """Every free cell and direction of a few wall layouts: the numpy view equals MiniGrid's."""
+    env = BatchedCrossing(1, obstacle="wall", size=15, num_crossings=7, seed=5)
+    for _ in range(3):
+        env.reset()
+        mg = env.envs[0]
+        free = np.argwhere(env.grid_types(0) != 2)
+        for x, y in free[:: max(1, len(free) // 40)]:
+            for d in range(4):
+                mg.agent_pos, mg.agent_dir = (int(x), int(y)), d
+                np.testing.assert_array_equal(env._views(np.array([0]))[0], type(mg).gen_obs(mg)["image"])
 
 
 def _lit(env: BatchedCrossing, i: int = 0) -> np.ndarray:
-    return env.envs[i].gen_obs()["image"]
+    """MiniGrid's own observation of env ``i`` (its gen_obs, which BatchedCrossing does not call)."""
+    mg = env.envs[i]
+    return type(mg).gen_obs(mg)["image"]
 
 
 def test_once_switch_dark_until_switch_then_lit_for_the_rest():

@@ -108,13 +108,13 @@ def test_input_projection_equals_the_dense_layer(few_contents):
     model = MiniGridActorCritic(3)
     if few_contents:  # a crossing-like observation: 5 distinct cell contents, the per-content path
         palette = torch.tensor([[0, 0, 0], [1, 0, 0], [2, 5, 0], [9, 0, 0], [8, 1, 0]])
-        obs = palette[torch.randint(0, 5, (40, 7, 7))]
+        obs = palette[torch.randint(0, 5, (300, 7, 7))]  # a batch large enough for it
     else:  # every content possible: the dense path
-        obs = _obs(40)
+        obs = _obs(300)
     lstm = model.lstm
     dense = model.encode(obs) @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
     torch.testing.assert_close(model.input_projection(obs), dense, atol=1e-5, rtol=1e-5)
-    weights = torch.randn(40, dense.shape[1])
+    weights = torch.randn(300, dense.shape[1])
     (dense * weights).sum().backward()
     want = [p.grad.clone() for p in (model.embed.weight, lstm.weight_ih_l0, lstm.bias_ih_l0)]
     model.zero_grad()

@@ -168,6 +168,68 @@ def _no_obs() -> dict:
     return {"image": None}
 
 
+# ---- the egocentric view in numpy ----------------------------------------------------------------
+# MiniGrid's gen_obs (slice, rotate, occlusion, encode) is Python over cell objects and costs most
+# of a step. A crossing layout never changes during an episode, so the views are read from each
+# episode's encoded grid with array indexing; tests/test_minigrid_envs.py checks them against
+# MiniGrid's own observations step for step on every task size.
+_PAD = VIEW - 1  # cells outside the grid read as walls, as in MiniGrid's Grid.slice
+_WALL_CODE = (_WALL, 5, 0)  # (type, grey, state)
+_EMPTY_CODE = (1, 0, 0)
+#: Top-left corner of the view relative to the agent, per direction (MiniGrid's get_view_exts).
+_VIEW_CORNER = np.array([(0, -(VIEW // 2)), (-(VIEW // 2), 0), (-(VIEW - 1), -(VIEW // 2)), (-(VIEW // 2), -(VIEW - 1))])
+#: Per direction d, the window cell shown at each view cell after MiniGrid's d + 1 left rotations.
+_ROTATION = np.stack([np.rot90(np.arange(VIEW * VIEW).reshape(VIEW, VIEW), -(d + 1)).ravel() for d in range(4)])
+
+
+def _occlusion_row_tables() -> tuple[np.ndarray, np.ndarray]:
+    """MiniGrid's Grid.process_vis, one view row at a time, as two lookup tables.
+
+    process_vis sweeps the rows from the agent's (the bottom one) upwards; within a row, a visible
+    cell that does not block sight makes its sideways neighbours and the cells above visible, first
+    left to right, then right to left. A row's outcome depends only on which of its cells were made
+    visible from below and which of its cells block sight, 7 bits each, so both the row's final
+    mask and the cells it reveals in the row above are tables over those 14 bits.
+    """
+    keys = np.arange(1 << (2 * VIEW))
+    bit = 1 << np.arange(VIEW)
+    visible = (keys[:, None] & bit) > 0
+    transparent = ((keys[:, None] >> VIEW) & bit) == 0
+    above = np.zeros_like(visible)
+    for i in range(VIEW - 1):
+        go = visible[:, i] & transparent[:, i]
+        visible[:, i + 1] |= go
+        above[:, i + 1] |= go
+        above[:, i] |= go
+    for i in range(VIEW - 1, 0, -1):
+        go = visible[:, i] & transparent[:, i]
+        visible[:, i - 1] |= go
+        above[:, i - 1] |= go
+        above[:, i] |= go
+    return visible @ bit, above @ bit
+
+
+_ROW_VISIBLE, _ROW_ABOVE = _occlusion_row_tables()
+
+
+def _visible(opaque: np.ndarray) -> np.ndarray:
+    """(k, 7, 7) bool view cells that block sight -> (k, 7, 7) bool visibility (process_vis)."""
+    rows = (opaque * (1 << np.arange(VIEW))[:, None]).sum(1)  # (k, 7): row j's opaque cells as bits
+    mask = np.zeros(opaque.shape, dtype=bool)
+    from_below = np.full(opaque.shape[0], 1 << (VIEW // 2))  # the agent's own cell
+    for j in range(VIEW - 1, -1, -1):
+        key = from_below | (rows[:, j] << VIEW)
+        mask[:, :, j] = (_ROW_VISIBLE[key][:, None] >> np.arange(VIEW)) & 1
+        from_below = _ROW_ABOVE[key]
+    return mask
+
+
+def _encode_grid(grid) -> np.ndarray:
+    """A MiniGrid Grid's encoding (W, H, 3) int64, as Grid.encode() (empty cells (1, 0, 0))."""
+    codes = np.array([_EMPTY_CODE if cell is None else cell.encode() for cell in grid.grid], dtype=np.int64)
+    return codes.reshape(grid.height, grid.width, 3).transpose(1, 0, 2)
+
+
 class BatchedCrossing:
     """``num_envs`` MiniGrid crossing episodes stepped together (no automatic reset).
 
@@ -220,6 +282,11 @@ class BatchedCrossing:
         self._obs = np.zeros((n, VIEW, VIEW, 3), dtype=np.int64)
         self._dark = np.broadcast_to(np.array(LIGHTS_OUT, dtype=np.int64), (VIEW, VIEW, 3))
         self._types: list[np.ndarray | None] = [None] * n
+        # each episode's encoded layout, padded with walls: the views are read from it (_views)
+        self._grids = np.empty((n, self.size + 2 * _PAD, self.size + 2 * _PAD, 3), dtype=np.int64)
+        self._grids[:] = _WALL_CODE
+        for env in self.envs:
+            env.gen_obs = _no_obs  # MiniGrid's own view is never needed
         self._dist: list[np.ndarray | None] = [None] * n
         self._expert_cache: np.ndarray | None = None
 
@@ -232,14 +299,31 @@ class BatchedCrossing:
 
     # ---- episodes ------------------------------------------------------------------------------
     def _start(self, i: int, seed: int | None) -> None:
-        obs, _ = self.envs[i].reset(seed=seed)
-        self._types[i] = None
+        env = self.envs[i]
+        env.reset(seed=seed)
+        layout = _encode_grid(env.grid)
+        self._grids[i, _PAD:-_PAD, _PAD:-_PAD] = layout
+        self._types[i] = layout[:, :, 0]
         self._dist[i] = None
         if self.switch is None:
-            self._obs[i] = obs["image"]
+            self._obs[i] = self._views(np.array([i]))[0]
         else:
             self.lights[i] = False
             self._obs[i] = self._dark
+
+    def _views(self, idx: np.ndarray) -> np.ndarray:
+        """MiniGrid's egocentric observation image of envs ``idx``, (k, 7, 7, 3) int64."""
+        k = len(idx)
+        pos = np.array([self.envs[i].agent_pos for i in idx], dtype=np.int64).reshape(k, 2)
+        direction = np.array([self.envs[i].agent_dir for i in idx], dtype=np.int64)
+        corner = pos + _VIEW_CORNER[direction] + _PAD
+        xs = corner[:, 0, None] + np.arange(VIEW)
+        ys = corner[:, 1, None] + np.arange(VIEW)
+        window = self._grids[idx[:, None, None], xs[:, :, None], ys[:, None, :]].reshape(k, VIEW * VIEW, 3)
+        view = window[np.arange(k)[:, None], _ROTATION[direction]].reshape(k, VIEW, VIEW, 3)
+        view[~_visible(view[..., 0] == _WALL)] = 0  # hidden cells read as MiniGrid's "unseen"
+        view[:, VIEW // 2, VIEW - 1] = _EMPTY_CODE  # the agent's own cell
+        return view
 
     def reset(self, seed: int | None = None, goals: np.ndarray | None = None) -> np.ndarray:
         """Start new episodes everywhere; returns observations (num_envs, 7, 7, 3) int64.
@@ -269,8 +353,6 @@ class BatchedCrossing:
     # ---- expert ----------------------------------------------------------------------------------
     def grid_types(self, i: int) -> np.ndarray:
         """Cell types (W, H) of env ``i``'s current layout (MiniGrid codes, agent not drawn)."""
-        if self._types[i] is None:
-            self._types[i] = self.envs[i].grid.encode()[:, :, 0].astype(np.int64)
         return self._types[i]
 
     def distances(self, i: int) -> np.ndarray:
@@ -322,16 +404,13 @@ class BatchedCrossing:
             ai = int(a[i])
             if switch is not None:
                 lights[i] = (lights[i] or ai == SWITCH) if switch == "once" else ai == SWITCH
-                if not lights[i]:
-                    # a dark step needs no view: skip MiniGrid's gen_obs (most of a step's cost)
-                    env.gen_obs = _no_obs
-            obs, r, term, trunc, _ = env.step(_MINIGRID_DONE if ai == SWITCH else ai)
+            _, r, term, trunc, _ = env.step(_MINIGRID_DONE if ai == SWITCH else ai)
             rewards[i], terminated[i], truncated[i] = r, term, trunc
-            if switch is not None and not lights[i]:
-                del env.gen_obs  # back to MiniGrid's own method
-                out[i] = self._dark
-            else:
-                out[i] = obs["image"]
+        lit = np.flatnonzero(lights)
+        if len(lit) < n:
+            out[:] = self._dark
+        if len(lit):
+            out[lit] = self._views(lit)
         self._expert_cache = None
         return out.copy(), rewards, terminated, truncated, {}
 

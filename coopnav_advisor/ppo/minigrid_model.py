@@ -30,7 +30,7 @@ from torch import nn
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 from coopnav_advisor.ppo.models import add_policy_heads
-from coopnav_advisor.ppo.recurrence import masked_lstm
+from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm
 
 __all__ = ["MiniGridActorCritic"]
 
@@ -63,6 +63,8 @@ class MiniGridActorCritic(nn.Module):
         lstm = self.lstm
         bias = lstm.bias_ih_l0 + lstm.bias_hh_l0
         N, cells = obs.shape[0], obs.shape[1] * obs.shape[2]
+        if N < 256:  # a rollout step: the fixed cost of finding the contents outweighs the saving
+            return torch.addmm(bias, self.encode(obs), lstm.weight_ih_l0.t())
         # each cell's content as one code, then the distinct codes numbered 0..U-1 (no sort needed)
         code = ((obs[..., 0] * OBS_VOCAB[1] + obs[..., 1]) * OBS_VOCAB[2] + obs[..., 2]).reshape(N, cells)
         present = torch.zeros(self.num_contents, dtype=torch.bool)
@@ -71,11 +73,11 @@ class MiniGridActorCritic(nn.Module):
         which = (present.cumsum(0) - 1)[code]  # (N, cells) index into content_codes
         contents = torch.stack([content_codes // (OBS_VOCAB[1] * OBS_VOCAB[2]),
                                 content_codes // OBS_VOCAB[2] % OBS_VOCAB[1], content_codes % OBS_VOCAB[2]], -1)
-        if contents.shape[0] * cells >= lstm.input_size:  # no gain: the dense product
+        if contents.shape[0] * cells * 2 > lstm.input_size:  # too many contents to gain: the dense product
             return torch.addmm(bias, self.encode(obs), lstm.weight_ih_l0.t())
         # per_cell[c, u] = W_ih[:, cell c] @ concat(embeddings of content u), c-major like ``encode``
-        w = lstm.weight_ih_l0.view(lstm.weight_ih_l0.shape[0], cells, 3, self.embed.embedding_dim)
-        per_cell = torch.einsum("hckd,ukd->cuh", w, self.embed(contents + self.offsets))
+        w = lstm.weight_ih_l0.view(-1, cells, lstm.input_size // cells).transpose(0, 1)  # (cells, 4H, 24)
+        per_cell = (w @ self.embed(contents + self.offsets).flatten(1).t()).transpose(1, 2)  # (cells, U, 4H)
         U = contents.shape[0]
         uses = torch.zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
         uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
@@ -95,8 +97,8 @@ class MiniGridActorCritic(nn.Module):
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
         keep = (~starts).unsqueeze(-1).to(state.dtype)
         h, c = (state * keep).split(self.hidden, dim=-1)
-        out, (h, c) = self.lstm(self.encode(obs)[None], (h[None].contiguous(), c[None].contiguous()))
-        return (*self.heads(out[0]), torch.cat([h[0], c[0]], dim=-1))
+        h, c = lstm_cell(self.input_projection(obs), h, c, self.lstm.weight_hh_l0)
+        return (*self.heads(h), torch.cat([h, c], dim=-1))
 
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
         return self.heads(self._run(obs, starts, state))

@@ -18,7 +18,28 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["masked_lstm"]
+__all__ = ["masked_lstm", "lstm_cell"]
+
+
+def lstm_cell(xw: torch.Tensor, h: torch.Tensor, c: torch.Tensor, weight_hh: torch.Tensor,
+              gates_out: torch.Tensor | None = None, tanh_c_out: torch.Tensor | None = None):
+    """One step of ``nn.LSTM``'s cell from the input projection ``xw`` (B, 4H); returns (h, c).
+
+    ``gates_out`` (B, 4H) and ``tanh_c_out`` (B, H), when given, receive the activated gates
+    (sigmoid i, sigmoid f, tanh g, sigmoid o) and tanh(c) that the backward pass needs.
+    """
+    H = h.shape[-1]
+    g = torch.addmm(xw, h, weight_hh.t(), out=gates_out)
+    if gates_out is None:
+        g = torch.cat([torch.sigmoid(g[:, : 2 * H]), torch.tanh(g[:, 2 * H : 3 * H]), torch.sigmoid(g[:, 3 * H :])], -1)
+    else:  # in place, inside the no-grad forward of the autograd function
+        torch.sigmoid_(g[:, : 2 * H])
+        torch.tanh_(g[:, 2 * H : 3 * H])
+        torch.sigmoid_(g[:, 3 * H :])
+    i, f, gg, o = g.split(H, dim=-1)
+    c = torch.addcmul(f * c, i, gg)
+    tanh_c = torch.tanh(c, out=tanh_c_out) if tanh_c_out is not None else torch.tanh(c)
+    return o * tanh_c, c
 
 
 class _MaskedLSTM(torch.autograd.Function):
@@ -27,7 +48,6 @@ class _MaskedLSTM(torch.autograd.Function):
                 weight_hh: torch.Tensor) -> torch.Tensor:
         T, B, four_h = xw.shape
         H = four_h // 4
-        w_t = weight_hh.t()
         h_prev = xw.new_empty(T, B, H)  # the state each step starts from (after its reset)
         c_prev = xw.new_empty(T, B, H)
         gates = xw.new_empty(T, B, four_h)  # activated: sigmoid(i), sigmoid(f), tanh(g), sigmoid(o)
@@ -37,14 +57,8 @@ class _MaskedLSTM(torch.autograd.Function):
         for t in range(T):
             h = torch.mul(h, keep[t], out=h_prev[t])
             c = torch.mul(c, keep[t], out=c_prev[t])
-            g = torch.addmm(xw[t], h, w_t, out=gates[t])
-            torch.sigmoid_(g[:, : 2 * H])
-            torch.tanh_(g[:, 2 * H : 3 * H])
-            torch.sigmoid_(g[:, 3 * H :])
-            i, f, gg, o = g.split(H, dim=-1)
-            c = torch.addcmul(f * c, i, gg)
-            torch.tanh(c, out=tanh_c[t])
-            h = torch.mul(o, tanh_c[t], out=out[t])
+            h, c = lstm_cell(xw[t], h, c, weight_hh, gates_out=gates[t], tanh_c_out=tanh_c[t])
+            out[t] = h
         ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
         return out
 
