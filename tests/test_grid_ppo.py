@@ -137,7 +137,10 @@ def test_lstm_unroll_matches_stepping_with_resets():
     logits, aux, values = model.unroll(obs, starts, state0)
     state = state0
     for t in range(9):
+        keep = (~starts[t]).float().unsqueeze(-1)
+        h, c = model.cell(model.embed(obs[t]), tuple((state * keep).split(16, dim=-1)))  # nn.LSTMCell itself
         lg, ax, v, state = model.step(obs[t], state, starts[t])
+        torch.testing.assert_close(state, torch.cat([h, c], dim=-1))
         assert torch.allclose(lg, logits[t], atol=1e-6) and torch.allclose(v, values[t], atol=1e-6)
     # a reset really forgets: same obs after a start gives the same output whatever came before
     a = model.step(obs[0], torch.randn(3, 32), torch.ones(3, dtype=torch.bool))[0]

@@ -14,6 +14,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm
+
 __all__ = ["OneHotLinearActorCritic", "LSTMActorCritic", "build_model"]
 
 
@@ -67,7 +69,11 @@ class OneHotLinearActorCritic(nn.Module):
 
 
 class LSTMActorCritic(nn.Module):
-    """PoisonedDoors model: Embedding(4, 128) -> LSTM(128) -> main actor, aux actor, critic (linear)."""
+    """PoisonedDoors model: Embedding(4, 128) -> LSTM(128) -> main actor, aux actor, critic (linear).
+
+    ``nn.LSTMCell`` holds the parameters; the recurrence runs in ``coopnav_advisor.ppo.recurrence``
+    (the same as the MiniGrid model's).
+    """
 
     def __init__(self, obs_size: int, num_actions: int, hidden: int = 128) -> None:
         super().__init__()
@@ -81,24 +87,19 @@ class LSTMActorCritic(nn.Module):
         """(B, 2 * hidden): the LSTM's h and c side by side."""
         return torch.zeros(batch, 2 * self.hidden)
 
-    def _cell(self, x: torch.Tensor, state: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
-        keep = (~starts).float().unsqueeze(-1)
-        h, c = (state * keep).split(self.hidden, dim=-1)
-        h, c = self.cell(x, (h, c))
-        return torch.cat([h, c], dim=-1)
+    def _gate_inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        cell = self.cell
+        return nn.functional.linear(self.embed(obs), cell.weight_ih, cell.bias_ih + cell.bias_hh)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
-        state = self._cell(self.embed(obs), state, starts)
-        h = state[:, : self.hidden]
-        return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1), state
+        keep = (~starts).float().unsqueeze(-1)
+        h, c = (state * keep).split(self.hidden, dim=-1)
+        h, c = lstm_cell(self._gate_inputs(obs), h, c, self.cell.weight_hh)
+        return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1), torch.cat([h, c], dim=-1)
 
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
-        x = self.embed(obs)  # (T, B, H)
-        hs = []
-        for t in range(obs.shape[0]):
-            state = self._cell(x[t], state, starts[t])
-            hs.append(state[:, : self.hidden])
-        h = torch.stack(hs)
+        h0, c0 = state.split(self.hidden, dim=-1)
+        h = masked_lstm(self._gate_inputs(obs), h0, c0, (~starts).float().unsqueeze(-1), self.cell.weight_hh)
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
 
 
