@@ -11,6 +11,7 @@ import torch
 from coopnav_advisor.grid import CROSSING_TASKS
 from coopnav_advisor.grid.crossing import LIGHTS_OUT, OBS_VOCAB
 from coopnav_advisor.ppo import TrainConfig, load_checkpoint, train
+from coopnav_advisor.ppo import minigrid_report
 from coopnav_advisor.ppo.cli import config_from_args, main
 from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
 from coopnav_advisor.ppo.models import build_model
@@ -138,6 +139,29 @@ def test_smoke_run_every_task(task, tmp_path):
     model, cfg = load_checkpoint(run / "checkpoints" / "final.pt")
     assert isinstance(model, MiniGridActorCritic) and cfg.task == task
     assert model.num_actions == (4 if CROSSING_TASKS[task]["switch"] else 3)
+
+
+def test_report_table_and_plot(tmp_path):
+    runs, results = tmp_path / "runs", tmp_path / "results"
+    for method, seed in (("advisor", 0), ("advisor", 1), ("ppo", 0)):
+        cfg = _tiny("lc_once_switch", method, runs)
+        cfg.seed, cfg.max_steps = seed, 4  # short episodes, so that the training curves have points
+        train(cfg)
+    table = minigrid_report.report(str(runs), str(results))
+    rows = [line for line in table.splitlines() if line.startswith("| lc_once_switch")]
+    assert [row.split(" | ")[1:3] for row in rows] == [["advisor", "2"], ["ppo", "1"]]
+    assert "| 0.8 |" in rows[0]  # the paper's value beside ours
+    assert (results / "learning_curves.png").stat().st_size > 10_000
+    grid, curves = minigrid_report._smoothed_curves(minigrid_report.collect(str(runs), str(results))[:2])
+    assert curves.shape == (2, 200) and np.isfinite(curves).all()
+    assert (results / "runs" / "lc_once_switch-advisor-s1" / "summary.json").is_file()
+
+
+def test_smoothed_curve_is_a_running_mean_over_the_window():
+    metrics = [{"step": str(s), "mean_reward": str(r)} for s, r in ((10, 0.0), (20, 1.0), (30, 1.0), (40, ""))]
+    grid, curves = minigrid_report._smoothed_curves([{"metrics": metrics}], window=15, points=3)
+    np.testing.assert_allclose(grid, [10, 20, 30])
+    np.testing.assert_allclose(curves[0], [0.0, 0.5, 1.0])  # (0), (0 + 1) / 2, (1 + 1) / 2
 
 
 @pytest.mark.parametrize("method", ["ppo", "bc", "dagger", "bc_then_ppo", "bc_tf1"])

@@ -5,9 +5,10 @@
 Copies each run's small files (config.json, metrics.csv, eval.csv, summary.json) from
 ``runs-dir/<name>/`` to ``results-dir/runs/<name>/`` and writes ``summary.csv``, ``table.md``
 (final evaluation reward per task and method, mean over seeds, next to the paper's Table A.5)
-and ``learning_curves.png`` (training reward of finished episodes per update, smoothed, one
-panel per task). Runs stopped before their end (no ``summary.json``) are included with their
-training curve and marked "stopped".
+and ``learning_curves.png`` (one panel per task: each method's training reward of finished
+episodes, smoothed, as the mean over seeds with a min-max band, and each seed's final
+evaluation as a dot). Runs stopped before their end (no ``summary.json``) are included with
+their training curve and marked "stopped".
 """
 
 from __future__ import annotations
@@ -68,6 +69,37 @@ def collect(runs_dir: str, results_dir: str) -> list[dict]:
     return rows
 
 
+def _mean_or_nan(values) -> float:
+    values = np.asarray(values, dtype=float)
+    return float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
+
+
+def _smoothed_curves(runs: list[dict], window: int = 50_000, points: int = 200):
+    """Each run's training reward, a running mean over ``window`` steps, on one common step grid.
+
+    Returns (grid, curves (runs, points)) over the steps all runs reached, or (None, None).
+    """
+    series = []
+    for r in runs:
+        m = [row for row in r["metrics"] if row["mean_reward"] != ""]
+        if m:
+            series.append((np.array([int(row["step"]) for row in m]), np.array([float(row["mean_reward"]) for row in m])))
+    if not series:
+        return None, None
+    end = min(steps[-1] for steps, _ in series)
+    start = max(steps[0] for steps, _ in series)
+    if end <= start:
+        return None, None
+    grid = np.linspace(start, end, points)
+    curves = []
+    for steps, rewards in series:
+        cum = np.concatenate([[0.0], np.cumsum(rewards)])
+        lo = np.searchsorted(steps, grid - window, side="right")
+        hi = np.searchsorted(steps, grid, side="right")
+        curves.append((cum[hi] - cum[lo]) / np.maximum(hi - lo, 1))
+    return grid, np.array(curves)
+
+
 def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid") -> str:
     import matplotlib
 
@@ -112,7 +144,7 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
         if at:
             final += " (eval at " + ", ".join(f"{s:,}" for s in at) + " steps)"
         lines.append(f"| {task} | {method} | {len(g)} | {steps} | {final} | "
-                     f"{np.nanmean([r['success_rate'] for r in g]):.2f} | "
+                     f"{_mean_or_nan([r['success_rate'] for r in g]):.2f} | "
                      f"{np.nanmean([r['train_reward_last_50k'] for r in g]):.3f} | "
                      f"{np.nanmean([window(r, budget[task]) for r in g]):.3f} (steps {budget[task] - 50_000:,}"
                      f"-{budget[task]:,}) | {paper} | "
@@ -121,27 +153,37 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
     (out / "table.md").write_text(table + "\n")
 
     tasks = sorted({k[0] for k in keys})
-    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6 * len(tasks), 4.2), squeeze=False)
+    colours = dict(zip(METHOD_ORDER, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     for ax, task in zip(axes[0], tasks):
         for t, method in keys:
             if t != task:
                 continue
-            for r in groups[(t, method)]:
-                m = [row for row in r["metrics"] if row["mean_reward"] != ""]
-                steps = np.array([int(row["step"]) for row in m])
-                rew = np.array([float(row["mean_reward"]) for row in m])
-                if not len(rew):
-                    continue
-                k = min(25, len(rew)) or 1
-                smooth = np.convolve(rew, np.ones(k) / k, mode="valid")
-                end = "stopped" if r.get("stopped") else f"final eval {r['mean_return']:.2f}"
-                ax.plot(steps[k - 1:], smooth, label=f"{method} s{r['seed']} ({end})")
+            grid, curves = _smoothed_curves(groups[(t, method)])
+            if grid is None:
+                continue
+            colour = colours.get(method)
+            mean = curves.mean(0)
+            paper = PAPER_TABLE_A5.get(task, {}).get(method)
+            finals = np.array([r["mean_return"] for r in groups[(t, method)]])
+            final = "stopped" if np.isnan(finals).all() else f"final eval {np.nanmean(finals):.2f}"
+            label = f"{method} ({len(curves)} seed{'s' * (len(curves) > 1)}; {final}"
+            label += f"; paper {paper})" if paper is not None else ")"
+            ax.plot(grid, mean, color=colour, label=label)
+            if len(curves) > 1:
+                ax.fill_between(grid, curves.min(0), curves.max(0), color=colour, alpha=0.18, linewidth=0)
+            if not np.isnan(finals).all():  # the final evaluations, one dot per seed, at the end
+                ax.scatter(np.full(len(finals), grid[-1]), finals, color=colour, marker="o", s=14, zorder=3)
         ax.set_title(task)
         ax.set_xlabel("environment steps")
-        ax.set_ylabel("training episode reward (smoothed)")
+        ax.set_ylabel("training episode reward (mean over seeds)")
         ax.set_ylim(-0.02, 1.0)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, loc="upper left")
+    fig.text(0.5, 0.005, "lines: training reward of finished episodes, smoothed over 50k steps\n"
+             "band: min-max over seeds; dots: each seed's final evaluation", ha="center", fontsize=7)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(out / "learning_curves.png", dpi=110)
     plt.close(fig)
     return table
