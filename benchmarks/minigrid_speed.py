@@ -6,8 +6,8 @@ Prints, in one process and one torch thread:
   1. MiniGrid's CrossingEnv (the anchor) stepped with random actions, one env, its own resets;
   2. ``BatchedCrossing`` (20 envs in one loop) with random actions, with and without the expert's
      action every step (the expert's BFS table is built once per episode);
-  3. ``advisor-grid-train``'s loop (``train``) on the task: end-to-end environment steps per
-     second and the implied wall time per 1M steps.
+  3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
+     end-to-end environment steps per second and the implied time per 1M steps.
 Each row gives steps per second of wall time and of this process's CPU time (one thread; the
 CPU figure is what a dedicated core would give, and barely moves with the machine's load).
 """
@@ -61,12 +61,15 @@ def batched_speed(task: str, steps: int, expert: bool, num_envs: int = 20) -> tu
 
 
 def train_speed(task: str, steps: int, method: str) -> tuple[int, float, float]:
-    from coopnav_advisor.ppo import TrainConfig, train
+    from unittest import mock
 
-    with tempfile.TemporaryDirectory() as tmp:
-        cfg = TrainConfig(task=task, method=method, total_steps=steps, eval_every=0, eval_episodes=1,
-                          out_dir=tmp, progress=False)
-        # includes one 1-episode evaluation and the run's file output; small against the loop
+    from coopnav_advisor.ppo import TrainConfig, ppo, train
+
+    # the run's closing evaluation is left out: it is not training, and with an untrained policy on
+    # a 25x25 grid one episode can take all of its 2500 steps at batch 1
+    no_eval = {"mean_return": 0.0, "mean_episode_length": 0.0, "success_rate": 0.0}
+    with tempfile.TemporaryDirectory() as tmp, mock.patch.object(ppo, "evaluate", return_value=no_eval):
+        cfg = TrainConfig(task=task, method=method, total_steps=steps, eval_every=0, out_dir=tmp, progress=False)
         wall, cpu = _timed(lambda: train(cfg))
     return (cfg.resolved().total_steps, wall, cpu)
 
