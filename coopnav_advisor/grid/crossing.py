@@ -55,8 +55,11 @@ Arguments of ``BatchedCrossing``
     seed            seeds the per-env layouts and the corrupt expert's randomness
 
 ``BatchedCrossing`` steps a list of MiniGrid envs in one loop (the training view, with the same
-interface as the other batched grid cores); ``CrossingTaskEnv`` is the Gymnasium ``Env`` over a
-batch of one, with the expert's action in ``info``.
+interface as the other batched grid cores): MiniGrid moves the agent, rewards and ends episodes,
+while the egocentric views, MiniGrid's ``gen_obs`` and most of its step's cost, are read with
+numpy from each episode's encoded layout, for all envs at once (identical to ``gen_obs``, walls
+occluding as in its ``process_vis``; checked step for step in the tests). ``CrossingTaskEnv`` is
+the Gymnasium ``Env`` over a batch of one, with the expert's action in ``info``.
 """
 
 from __future__ import annotations
