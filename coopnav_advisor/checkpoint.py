@@ -22,6 +22,10 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt or of the wrong kind."""
 
 
+class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
+    """The checkpoint file does not exist (also a FileNotFoundError, for callers that catch that)."""
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -61,7 +65,7 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """Read a checkpoint and its card; a clear :class:`CheckpointError` if either is unusable."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+        raise CheckpointNotFoundError(f"checkpoint {str(path)!r} does not exist")
     card_path = path.with_suffix(".json")
     if not card_path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} has no card {card_path.name!r} beside it")

@@ -239,6 +239,8 @@ def test_checkpoint_round_trip_and_corruption(tmp_path):
         load_checkpoint(path)
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(FileNotFoundError):  # what it raised before checkpoints were shared
+        load_checkpoint(tmp_path / "missing.pt")
 
 
 # ---------------------------------------------------------------- learning (slow) -------------

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from coopnav_advisor.grid import CROSSING_TASKS
-from coopnav_advisor.grid.crossing import LIGHTS_OUT, OBS_VOCAB
+from coopnav_advisor.grid.crossing import LIGHTS_OUT, OBS_VOCAB, BatchedCrossing
 from coopnav_advisor.ppo import TrainConfig, load_checkpoint, train
 from coopnav_advisor.ppo import minigrid_report
 from coopnav_advisor.ppo.cli import config_from_args, main
@@ -64,12 +64,41 @@ def test_unroll_equals_stepping_with_resets():
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
 
 
+def test_unroll_equals_stepping_on_crossing_rollouts():
+    """The update's path (per-content input table, T x B >= 256) against the rollout's, on real views."""
+    torch.manual_seed(4)
+    model = MiniGridActorCritic(3)
+    env = BatchedCrossing.from_task("wc_corrupt", 8, seed=1)
+    rng = np.random.default_rng(0)
+    obs, starts = [env.reset()], [np.ones(8, dtype=bool)]
+    for _ in range(39):
+        _, _, term, trunc, _ = env.step(rng.choice(3, 8, p=[0.2, 0.2, 0.6]))
+        obs.append(env.reset_done(term | trunc))
+        starts.append(term | trunc)
+    obs, starts = torch.from_numpy(np.stack(obs)), torch.from_numpy(np.stack(starts))
+    state = model.initial_state(8)
+    logits, _, value = model.unroll(obs, starts, state)
+    for t in range(40):
+        lt, _, vt, state = model.step(obs[t], state, starts[t])
+        torch.testing.assert_close(logits[t], lt, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(value[t], vt, atol=1e-5, rtol=1e-5)
+
+
+def test_masked_lstm_rejects_ambiguous_shapes():
+    xw, h = torch.zeros(5, 4, 16), torch.zeros(4, 4)
+    with pytest.raises(ValueError, match="keep must be"):  # (T, B) would broadcast over the hidden units
+        masked_lstm(xw, h, h, torch.ones(5, 4), torch.zeros(16, 4))
+    with pytest.raises(ValueError, match="h0 and c0"):
+        masked_lstm(xw, torch.zeros(3, 4), h, torch.ones(5, 4, 1), torch.zeros(16, 4))
+
+
 def test_masked_lstm_gradients_are_exact():
     g = torch.Generator().manual_seed(3)
     T, B, H = 7, 3, 2
     xw = torch.randn(T, B, 4 * H, dtype=torch.double, generator=g, requires_grad=True)
     h0, c0 = (torch.randn(B, H, dtype=torch.double, generator=g, requires_grad=True) for _ in range(2))
     keep = (torch.rand(T, B, 1, generator=g) > 0.3).double()
+    keep[0, 0] = 0.0  # a reset at the first step cuts the gradient to h0 and c0
     weight_hh = torch.randn(4 * H, H, dtype=torch.double, generator=g, requires_grad=True)
     assert torch.autograd.gradcheck(masked_lstm, (xw, h0, c0, keep, weight_hh))
 
@@ -114,7 +143,10 @@ def test_input_projection_equals_the_dense_layer(few_contents):
         obs = _obs(300)
     lstm = model.lstm
     dense = model.encode(obs) @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+    encode_calls = []
+    model.encode = lambda o: encode_calls.append(1) or MiniGridActorCritic.encode(model, o)
     torch.testing.assert_close(model.input_projection(obs), dense, atol=1e-5, rtol=1e-5)
+    assert len(encode_calls) == (0 if few_contents else 1)  # the path this case is meant to test
     weights = torch.randn(300, dense.shape[1])
     (dense * weights).sum().backward()
     want = [p.grad.clone() for p in (model.embed.weight, lstm.weight_ih_l0, lstm.bias_ih_l0)]
@@ -158,10 +190,16 @@ def test_report_table_and_plot(tmp_path):
 
 
 def test_smoothed_curve_is_a_running_mean_over_the_window():
-    metrics = [{"step": str(s), "mean_reward": str(r)} for s, r in ((10, 0.0), (20, 1.0), (30, 1.0), (40, ""))]
+    metrics = [{"step": str(s), "mean_reward": str(r)} for s, r in ((10, 0.0), (20, 1.0), (30, 1.0))]
     grid, curves = minigrid_report._smoothed_curves([{"metrics": metrics}], window=15, points=3)
     np.testing.assert_allclose(grid, [10, 20, 30])
     np.testing.assert_allclose(curves[0], [0.0, 0.5, 1.0])  # (0), (0 + 1) / 2, (1 + 1) / 2
+    # a shorter run (its last update without a finished episode) is NaN past its end, and does
+    # not cut the longer one short
+    short = [{"step": "10", "mean_reward": "0.5"}, {"step": "20", "mean_reward": ""}]
+    grid, curves = minigrid_report._smoothed_curves([{"metrics": metrics}, {"metrics": short}], window=15, points=3)
+    np.testing.assert_allclose(grid, [10, 20, 30])
+    np.testing.assert_allclose(curves[1], [0.5, 0.5, np.nan])
 
 
 @pytest.mark.parametrize("method", ["ppo", "bc", "dagger", "bc_then_ppo", "bc_tf1"])

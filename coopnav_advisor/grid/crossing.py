@@ -216,7 +216,10 @@ _ROW_VISIBLE, _ROW_ABOVE = _occlusion_row_tables()
 
 
 def _visible(opaque: np.ndarray) -> np.ndarray:
-    """(k, 7, 7) bool view cells that block sight -> (k, 7, 7) bool visibility (process_vis)."""
+    """(k, 7, 7) bool view cells that block sight, axes (env, x, y) -> their visibility (process_vis).
+
+    In the crossing layouts (walls, lava, goal) only walls block sight; lava and the goal do not.
+    """
     rows = (opaque * (1 << np.arange(VIEW))[:, None]).sum(1)  # (k, 7): row j's opaque cells as bits
     mask = np.zeros(opaque.shape, dtype=bool)
     from_below = np.full(opaque.shape[0], 1 << (VIEW // 2))  # the agent's own cell

@@ -67,7 +67,7 @@ class MiniGridActorCritic(nn.Module):
             return torch.addmm(bias, self.encode(obs), lstm.weight_ih_l0.t())
         # each cell's content as one code, then the distinct codes numbered 0..U-1 (no sort needed)
         code = ((obs[..., 0] * OBS_VOCAB[1] + obs[..., 1]) * OBS_VOCAB[2] + obs[..., 2]).reshape(N, cells)
-        present = torch.zeros(self.num_contents, dtype=torch.bool)
+        present = torch.zeros(self.num_contents, dtype=torch.bool, device=obs.device)
         present[code] = True
         content_codes = present.nonzero().squeeze(-1)
         which = (present.cumsum(0) - 1)[code]  # (N, cells) index into content_codes
@@ -79,7 +79,7 @@ class MiniGridActorCritic(nn.Module):
         w = lstm.weight_ih_l0.view(-1, cells, lstm.input_size // cells).transpose(0, 1)  # (cells, 4H, 24)
         per_cell = (w @ self.embed(contents + self.offsets).flatten(1).t()).transpose(1, 2)  # (cells, U, 4H)
         U = contents.shape[0]
-        uses = torch.zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
+        uses = bias.new_zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
         uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
         return torch.addmm(bias, uses, per_cell.reshape(cells * U, -1))
 

@@ -17,6 +17,7 @@ import argparse
 import csv
 import json
 import shutil
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Sequence
@@ -77,28 +78,29 @@ def _mean_or_nan(values) -> float:
 def _smoothed_curves(runs: list[dict], window: int = 50_000, points: int = 200):
     """Each run's training reward, a running mean over ``window`` steps, on one common step grid.
 
-    Returns (grid, curves (runs, points)) over the steps all runs reached, or (None, None).
+    Returns (grid, curves (runs, points)), or (None, None) when no run has a finished episode. The
+    grid spans every run's steps; a run contributes NaN beyond its last update and wherever its
+    window holds no finished episode (so a stopped seed never cuts the others' curves short).
     """
     series = []
     for r in runs:
         m = [row for row in r["metrics"] if row["mean_reward"] != ""]
         if m:
-            series.append((np.array([int(row["step"]) for row in m]), np.array([float(row["mean_reward"]) for row in m])))
+            series.append((np.array([int(row["step"]) for row in m]), np.array([float(row["mean_reward"]) for row in m]),
+                           int(r["metrics"][-1]["step"])))
     if not series:
         return None, None
-    end = min(steps[-1] for steps, _ in series)
-    start = max(steps[0] for steps, _ in series)
-    if end <= start:
-        return None, None
-    grid = np.linspace(start, end, points)
+    grid = np.linspace(min(steps[0] for steps, _, _ in series), max(last for _, _, last in series), points)
     curves = []
-    for steps, rewards in series:
+    for steps, rewards, last in series:
         cum = np.concatenate([[0.0], np.cumsum(rewards)])
         lo = np.searchsorted(steps, grid - window, side="right")
         hi = np.searchsorted(steps, grid, side="right")
-        curves.append((cum[hi] - cum[lo]) / np.maximum(hi - lo, 1))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(hi > lo, (cum[hi] - cum[lo]) / (hi - lo), np.nan)
+        mean[grid > last] = np.nan
+        curves.append(mean)
     return grid, np.array(curves)
-
 
 def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid") -> str:
     import matplotlib
@@ -163,7 +165,9 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
             if grid is None:
                 continue
             colour = colours.get(method)
-            mean = curves.mean(0)
+            with warnings.catch_warnings():  # grid points where no run has data stay NaN (a gap)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, low, high = np.nanmean(curves, 0), np.nanmin(curves, 0), np.nanmax(curves, 0)
             paper = PAPER_TABLE_A5.get(task, {}).get(method)
             finals = np.array([r["mean_return"] for r in groups[(t, method)]])
             final = "stopped" if np.isnan(finals).all() else f"final eval {np.nanmean(finals):.2f}"
@@ -171,9 +175,12 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
             label += f"; paper {paper})" if paper is not None else ")"
             ax.plot(grid, mean, color=colour, label=label)
             if len(curves) > 1:
-                ax.fill_between(grid, curves.min(0), curves.max(0), color=colour, alpha=0.18, linewidth=0)
-            if not np.isnan(finals).all():  # the final evaluations, one dot per seed, at the end
-                ax.scatter(np.full(len(finals), grid[-1]), finals, color=colour, marker="o", s=14, zorder=3)
+                ax.fill_between(grid, low, high, color=colour, alpha=0.18, linewidth=0)
+            for r in groups[(t, method)]:  # each seed's final (or, if stopped, last) evaluation
+                if not np.isnan(r["mean_return"]):
+                    at = r.get("eval_step", r["steps"])
+                    ax.scatter([at], [r["mean_return"]], color=colour, s=14, zorder=3,
+                               marker="x" if r.get("stopped") else "o")
         ax.set_title(task)
         ax.set_xlabel("environment steps")
         ax.set_ylabel("training episode reward (mean over seeds)")
@@ -182,7 +189,7 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="upper left")
     fig.text(0.5, 0.005, "lines: training reward of finished episodes, smoothed over 50k steps\n"
-             "band: min-max over seeds; dots: each seed's final evaluation", ha="center", fontsize=7)
+             "band: min-max over seeds; dots: each seed's final evaluation (x: last evaluation of a stopped run)", ha="center", fontsize=7)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(out / "learning_curves.png", dpi=110)
     plt.close(fig)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import time
@@ -93,11 +92,14 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[nn.Module, TrainConfig]:
         raise checkpoint.CheckpointError(f"checkpoint {path} is a {card['kind']!r}, not a grid-task model")
     try:
         config = TrainConfig(**card["config"]).resolved()
-        env = make_batched(config.task, 1, **config.env_kwargs())
-        model = build_model(config.task, env.observation_size, env.num_actions)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise checkpoint.CheckpointError(f"checkpoint {path} has an unusable config in its card: {exc}") from exc
+    env = make_batched(config.task, 1, **config.env_kwargs())
+    model = build_model(config.task, env.observation_size, env.num_actions)
+    try:
         model.load_state_dict(state_dict)
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
-        raise checkpoint.CheckpointError(f"checkpoint {path} is corrupt: {exc}") from exc
+    except RuntimeError as exc:  # missing, unexpected or mis-shaped tensors
+        raise checkpoint.CheckpointError(f"checkpoint {path} does not fit a {config.task} model: {exc}") from exc
     return model.eval(), config
 
 
@@ -135,7 +137,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     rng = np.random.default_rng(cfg.seed)
     run_dir = Path(cfg.out_dir) / cfg.name
     (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(json.dumps(asdict(cfg), indent=2))
+    checkpoint.atomic_write_json(run_dir / "config.json", asdict(cfg))
 
     env_kwargs = cfg.env_kwargs()
     env = make_batched(cfg.task, cfg.num_envs, seed=cfg.seed, **env_kwargs)

@@ -17,6 +17,7 @@ values and gradients against ``nn.LSTM`` and ``torch.autograd.gradcheck``.
 from __future__ import annotations
 
 import torch
+from torch.autograd.function import once_differentiable
 
 __all__ = ["masked_lstm", "lstm_cell"]
 
@@ -63,6 +64,7 @@ class _MaskedLSTM(torch.autograd.Function):
         return out
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad_out: torch.Tensor):
         h_prev, c_prev, gates, tanh_c, keep, weight_hh = ctx.saved_tensors
         T, B, H = h_prev.shape
@@ -94,7 +96,12 @@ def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torc
     (same dtype as ``xw``); ``weight_hh`` (4H, H): ``nn.LSTM.weight_hh_l0``. Differentiable in
     ``xw``, ``h0``, ``c0`` and ``weight_hh``.
     """
-    if xw.dim() != 3 or xw.shape[-1] != 4 * weight_hh.shape[1] or weight_hh.shape[0] != xw.shape[-1]:
+    if xw.dim() != 3 or weight_hh.dim() != 2 or weight_hh.shape[0] != xw.shape[-1] != 4 * weight_hh.shape[1]:
         raise ValueError(f"xw must be (T, B, 4H) with weight_hh (4H, H); got {tuple(xw.shape)} and "
                          f"{tuple(weight_hh.shape)}")
+    T, B, H = xw.shape[0], xw.shape[1], weight_hh.shape[1]
+    if h0.shape != (B, H) or c0.shape != (B, H):
+        raise ValueError(f"h0 and c0 must be (B, H) = {(B, H)}; got {tuple(h0.shape)} and {tuple(c0.shape)}")
+    if keep.shape != (T, B, 1):  # (T, B) would broadcast silently along the hidden units
+        raise ValueError(f"keep must be (T, B, 1) = {(T, B, 1)}; got {tuple(keep.shape)}")
     return _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh)
