@@ -88,6 +88,10 @@ def test_masked_lstm_rejects_ambiguous_shapes():
     xw, h = torch.zeros(5, 4, 16), torch.zeros(4, 4)
     with pytest.raises(ValueError, match="keep must be"):  # (T, B) would broadcast over the hidden units
         masked_lstm(xw, h, h, torch.ones(5, 4), torch.zeros(16, 4))
+    with pytest.raises(ValueError, match="xw must be"):  # 4H of xw disagrees with weight_hh
+        masked_lstm(xw, h, h, torch.ones(5, 4, 1), torch.zeros(12, 4))
+    with pytest.raises(ValueError, match="xw must be"):  # weight_hh is not (4H, H)
+        masked_lstm(xw, h, h, torch.ones(5, 4, 1), torch.zeros(16, 5))
     with pytest.raises(ValueError, match="h0 and c0"):
         masked_lstm(xw, torch.zeros(3, 4), h, torch.ones(5, 4, 1), torch.zeros(16, 4))
 

@@ -17,8 +17,9 @@ values up to float rounding:
   ``W_ih[:, cell] @ embedding(cell's content)``. A crossing observation holds only a handful of
   distinct cell contents (unseen, empty, wall, lava, goal, lights out), so ``input_projection``
   computes one 4H-vector per (cell, distinct content) and sums the ones each observation uses, a
-  matrix product about 1176 / (49 x #contents) times smaller than the dense one. When a batch has
-  too many distinct contents to gain (e.g. random test inputs) it uses the dense product.
+  matrix product about 1176 / (49 x #contents) times smaller than the dense one. A small batch
+  (a rollout step), or one with too many distinct contents to gain (e.g. random test inputs),
+  uses the dense product.
 - The recurrence with episode resets runs in ``coopnav_advisor.ppo.recurrence.masked_lstm``, whose
   backward pass is hand-written.
 """

@@ -96,7 +96,8 @@ def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torc
     (same dtype as ``xw``); ``weight_hh`` (4H, H): ``nn.LSTM.weight_hh_l0``. Differentiable in
     ``xw``, ``h0``, ``c0`` and ``weight_hh``.
     """
-    if xw.dim() != 3 or weight_hh.dim() != 2 or weight_hh.shape[0] != xw.shape[-1] != 4 * weight_hh.shape[1]:
+    if (xw.dim() != 3 or weight_hh.dim() != 2 or xw.shape[-1] != weight_hh.shape[0]
+            or weight_hh.shape[0] != 4 * weight_hh.shape[1]):
         raise ValueError(f"xw must be (T, B, 4H) with weight_hh (4H, H); got {tuple(xw.shape)} and "
                          f"{tuple(weight_hh.shape)}")
     T, B, H = xw.shape[0], xw.shape[1], weight_hh.shape[1]
