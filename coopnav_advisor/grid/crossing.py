@@ -278,7 +278,11 @@ class BatchedCrossing:
         self.obstacle, self.size, self.num_crossings = obstacle, int(size), int(num_crossings)
         self.switch, self.corrupt_within, self.max_steps = switch, corrupt_within, int(max_steps)
         self.num_actions = NUM_NAV_ACTIONS + (1 if switch else 0)
-        from minigrid.envs.crossing import CrossingEnv  # optional dependency: pip install minigrid
+        try:
+            from minigrid.envs.crossing import CrossingEnv
+        except ImportError as err:  # an optional dependency
+            raise ImportError("the MiniGrid crossing tasks need minigrid: pip install -e '.[grid]' "
+                              "(or pip install minigrid networkx)") from err
 
         self.envs = [CrossingEnv(size=self.size, num_crossings=self.num_crossings, obstacle_type=obstacle,
                                  max_steps=self.max_steps) for _ in range(self.num_envs)]
