@@ -254,3 +254,22 @@ def test_lh_gymnasium_view():
     view.reset(seed=0)
     text = view.render()
     assert text.count("A") == 1 and text.count("G") == 1 and len(text.splitlines()) == 5
+
+
+def test_pd_defaults_are_the_released_codes():
+    """Episodes of up to 100 steps and the code upstream draws: random.seed(10), ten randint(0, 2)."""
+    import random
+
+    state = random.getstate()
+    random.seed(10)
+    upstream = tuple(random.randint(0, 2) for _ in range(10))
+    random.setstate(state)
+    assert pd.DEFAULT_CODE == upstream
+    env = pd.BatchedPoisonedDoors(1)
+    assert env.max_steps == 100
+    env.reset()
+    for _ in range(99):  # symbols while choosing are no-ops: the episode goes on
+        obs, r, term, trunc, _ = env.step(np.array([0]))
+        assert not (term[0] or trunc[0]) and obs[0] == 0
+    _, r, term, trunc, _ = env.step(np.array([0]))
+    assert trunc[0] and not term[0] and r[0] == 0

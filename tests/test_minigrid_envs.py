@@ -67,7 +67,7 @@ def test_base_variant_is_minigrid_step_for_step(obstacle, size, crossings):
     env = BatchedCrossing(1, obstacle=obstacle, size=size, num_crossings=crossings, max_steps=max_steps, seed=3)
     obs = env.reset()
     ref = CrossingEnv(size=size, num_crossings=crossings, obstacle_type=obstacle, max_steps=max_steps)
-    ref_obs, _ = ref.reset(seed=int(np.random.default_rng(3).integers(0, 2**31 - 1)))
+    ref_obs, _ = ref.reset(seed=int(env.layout_seed[0]))
     rng = np.random.default_rng(0)
     episodes = hidden = 0
     for _ in range(600):
@@ -80,7 +80,7 @@ def test_base_variant_is_minigrid_step_for_step(obstacle, size, crossings):
         if term[0] or trunc[0]:
             episodes += 1
             obs = env.reset_done(term | trunc)
-            ref_obs, _ = ref.reset()  # both continue their own layout stream
+            ref_obs, _ = ref.reset(seed=int(env.layout_seed[0]))  # the layout our env drew
     assert episodes >= 5
     if obstacle == "wall":
         assert hidden > 0  # occlusion was exercised
@@ -105,10 +105,11 @@ def _lit(env: BatchedCrossing, i: int = 0) -> np.ndarray:
     return type(mg).gen_obs(mg)["image"]
 
 
-def test_once_switch_dark_until_switch_then_lit_for_the_rest():
-    env = BatchedCrossing(1, obstacle="wall", size=9, num_crossings=1, switch="once", seed=0)
+@pytest.mark.parametrize("lights_out, code", [("zeros", (0, 0, 0)), ("distinct", LIGHTS_OUT)])
+def test_once_switch_dark_until_switch_then_lit_for_the_rest(lights_out, code):
+    env = BatchedCrossing(1, obstacle="wall", size=9, num_crossings=1, switch="once", seed=0, lights_out=lights_out)
     obs = env.reset()
-    dark = np.broadcast_to(np.array(LIGHTS_OUT), obs[0].shape)
+    dark = np.broadcast_to(np.array(code), obs[0].shape)
     np.testing.assert_array_equal(obs[0], dark)
     for a in (LEFT, FORWARD, RIGHT):
         obs, *_ = env.step(np.array([a]))
@@ -128,10 +129,11 @@ def test_once_switch_dark_until_switch_then_lit_for_the_rest():
     np.testing.assert_array_equal(obs[0], dark)
 
 
-def test_faulty_switch_reveals_one_step_only():
-    env = BatchedCrossing(1, obstacle="wall", size=9, num_crossings=1, switch="faulty", seed=0)
+@pytest.mark.parametrize("lights_out, code", [("zeros", (0, 0, 0)), ("distinct", LIGHTS_OUT)])
+def test_faulty_switch_reveals_one_step_only(lights_out, code):
+    env = BatchedCrossing(1, obstacle="wall", size=9, num_crossings=1, switch="faulty", seed=0, lights_out=lights_out)
     obs = env.reset()
-    dark = np.broadcast_to(np.array(LIGHTS_OUT), obs[0].shape)
+    dark = np.broadcast_to(np.array(code), obs[0].shape)
     np.testing.assert_array_equal(obs[0], dark)
     obs, *_ = env.step(np.array([SWITCH]))
     np.testing.assert_array_equal(obs[0], _lit(env))
@@ -231,9 +233,11 @@ def test_expert_action_prefers_progress_and_avoids_lava():
     assert dist[2, 1].max() == UNREACHABLE
 
 
-def test_corrupt_expert_switches_to_random_within_nc_steps():
+def test_current_corrupt_expert_is_random_while_within_nc_steps():
+    """``corruption="current"``: random exactly where the current distance is at most N_C."""
     n_c = 4
-    env = BatchedCrossing(64, obstacle="lava", size=9, num_crossings=2, corrupt_within=n_c, seed=5)
+    env = BatchedCrossing(64, obstacle="lava", size=9, num_crossings=2, corrupt_within=n_c, seed=5,
+                          corruption="current")
     env.reset()
     far, near, near_actions = 0, 0, []
     alive = np.ones(env.num_envs, dtype=bool)
@@ -291,3 +295,106 @@ def test_gymnasium_view():
     assert info["expert_action"] in (0, 1, 2) and info["lights"] is False
     obs, r, term, trunc, info = env.step(SWITCH)
     assert info["lights"] is True and isinstance(env.render(), str)
+
+
+def _clean_expert(env: BatchedCrossing) -> np.ndarray:
+    return np.array([expert_action_from_table(env.distances(i), env.grid_types(i), *map(int, e.agent_pos),
+                                              int(e.agent_dir)) for i, e in enumerate(env.envs)])
+
+
+def test_sticky_corrupt_expert_stays_random_after_coming_within_nc():
+    """``corruption="sticky"`` (the released code): once the agent's closest distance so far, counted
+    as upstream's path length (actions + 1), is at most N_C, the expert is random for the rest of the
+    episode, even after the agent walks away; before that it is the clean expert."""
+    n_c = 4
+    env = BatchedCrossing(48, obstacle="wall", size=9, num_crossings=1, corrupt_within=n_c, seed=2)
+    env.reset()
+    closest = env.expert_distance() + 1
+    clean_before, walked_away = [], []
+    for t in range(40):
+        corrupt, clean = env.expert_actions(), _clean_expert(env)
+        triggered = closest <= n_c
+        clean_before.append((corrupt == clean)[~triggered])
+        farther_now = triggered & (env.expert_distance() + 1 > n_c)
+        walked_away.append((corrupt == clean)[farther_now])
+        # approach with the clean expert until triggered, then turn in place: facing away puts the
+        # agent farther than N_C again, without ever reaching the goal
+        _, _, term, trunc, _ = env.step(np.where(triggered, LEFT, clean))
+        assert not (term | trunc).any()  # one episode per env: the memory is per episode
+        closest = np.minimum(closest, env.expert_distance() + 1)
+    assert np.concatenate(clean_before).all() and len(np.concatenate(clean_before)) > 100
+    agree = np.concatenate(walked_away)
+    assert len(agree) > 200 and 0.2 < agree.mean() < 0.5  # uniform over 3 actions: about 1/3 agree
+    # a new episode starts clean again
+    env.reset_done(np.ones(env.num_envs, dtype=bool))
+    far = env.expert_distance() + 1 > n_c
+    np.testing.assert_array_equal(env.expert_actions()[far], _clean_expert(env)[far])
+
+
+def test_sticky_corruption_threshold_counts_the_goal_node():
+    """A state d actions from the goal is d + 1 away upstream: at d = N_C the expert is still clean,
+    at d = N_C - 1 it is corrupt (for every draw, some action differs from the clean one)."""
+    n_c = 3
+    env = BatchedCrossing(200, obstacle="lava", size=9, num_crossings=1, corrupt_within=n_c, seed=4)
+    env.reset()
+    seen = {n_c: [], n_c - 1: []}
+    for _ in range(60):
+        corrupt, clean, d = env.expert_actions(), _clean_expert(env), env.expert_distance()
+        fresh = env._closest == d + 1  # never closer before: the state decides
+        for dist in seen:
+            seen[dist].extend((corrupt == clean)[fresh & (d == dist)].tolist())
+        _, _, term, trunc, _ = env.step(clean)
+        env.reset_done(term | trunc)
+    assert len(seen[n_c]) > 50 and all(seen[n_c])
+    assert len(seen[n_c - 1]) > 50 and 0.2 < np.mean(seen[n_c - 1]) < 0.5
+
+
+def test_failed_layouts_repeat_until_the_step_budget_and_successes_move_on():
+    env = BatchedCrossing(1, obstacle="lava", size=9, num_crossings=1, max_steps=30, seed=0, repeat_failed_for=100)
+    env.reset()
+    first = int(env.layout_seed[0])
+    layouts, steps_on_first = [], 0
+    for _ in range(4):  # fail by timing out: 30 steps of turning left
+        for _ in range(30):
+            _, r, term, trunc, _ = env.step(np.array([LEFT]))
+        assert trunc[0] and r[0] == 0
+        steps_on_first += 30
+        env.reset_done(trunc)
+        layouts.append(int(env.layout_seed[0]))
+    # 30, 60, 90 steps < 100: the same layout; after 120 steps a new one
+    assert layouts[:3] == [first] * 3 and layouts[3] != first
+    # a success moves on at once
+    second = layouts[3]
+    while True:
+        _, r, term, trunc, _ = env.step(_clean_expert(env))
+        if term[0] or trunc[0]:
+            break
+    assert term[0] and r[0] > 0
+    env.reset_done(term)
+    assert int(env.layout_seed[0]) != second
+
+
+def test_repeated_layout_is_the_same_grid_and_start():
+    env = BatchedCrossing(1, obstacle="wall", size=9, num_crossings=2, max_steps=5, seed=1, repeat_failed_for=50)
+    obs0 = env.reset()
+    grid0 = env.grid_types(0).copy()
+    for _ in range(5):
+        _, _, _, trunc, _ = env.step(np.array([FORWARD]))
+    obs1 = env.reset_done(trunc)
+    np.testing.assert_array_equal(env.grid_types(0), grid0)
+    np.testing.assert_array_equal(obs1, obs0)
+    assert env.envs[0].step_count == 0
+
+
+def test_task_table_repeats_failed_layouts_where_upstream_does():
+    repeating = {t for t, c in CROSSING_TASKS.items() if c["repeat_failed_for"] > 0}
+    assert repeating == {"lc", "lc_corrupt", "lc_once_switch", "wc_once_switch", "lc_faulty_switch"}
+    assert all(c["repeat_failed_for"] in (0, 1000) for c in CROSSING_TASKS.values())
+
+
+def test_validation_layout_seeds_are_disjoint_from_training():
+    train = BatchedCrossing(50, size=9, num_crossings=1, seed=0)
+    val = BatchedCrossing(50, size=9, num_crossings=1, seed=0, seed_split="validation")
+    train.reset()
+    val.reset()
+    assert train.layout_seed.max() < 2**30 <= val.layout_seed.min()

@@ -22,10 +22,11 @@ Tasks (``CROSSING_TASKS``; sizes as in the paper)
 
 Observation: MiniGrid's egocentric 7x7x3 ``image`` (cell type, colour, state), int64. In the
 switch variants the lights are out until the agent uses the switch: a dark observation carries
-no information, every cell holds ``LIGHTS_OUT`` = (type 11, colour 6, state 3), codes that MiniGrid
-does not use (its types are 0..10, colours 0..5, states 0..2), so that the model's embeddings
-give "dark" its own entries (appendix A.8; the paper's code zeroes the tensor, and MiniGrid's
-zero codes already mean "unseen cell"). ``OBS_VOCAB`` gives each channel's vocabulary size.
+no information. By default (``lights_out="zeros"``, the paper's released code) every number of a
+dark observation is 0; ``lights_out="distinct"`` (appendix A.8's reading) fills every cell with
+``LIGHTS_OUT`` = (type 11, colour 6, state 3), codes that MiniGrid does not use (its types are
+0..10, colours 0..5, states 0..2), so that "dark" is not MiniGrid's zero code "unseen cell".
+``OBS_VOCAB`` gives each channel's vocabulary size (``LIGHTS_OUT`` included, so both work).
 
 Actions: 0 left, 1 right, 2 forward (MiniGrid's codes); the switch variants add 3, switch.
     - Once switch: after the switch the observation is MiniGrid's for the rest of the episode
@@ -41,8 +42,21 @@ the episode terminates at the goal or on lava and is truncated after ``max_steps
 Expert (``expert_actions``): a shortest path over (x, y, direction) states, lava and walls
 excluded, from a distance-to-goal table that one backward breadth-first search computes once per
 episode layout (``distance_table``); each action is then read in O(1). It ignores the lights and
-never uses the switch. Corrupt variants: wherever the expert's own distance to the goal is at
-most ``corrupt_within`` (N_C) steps, it acts uniformly at random over the navigation actions.
+never uses the switch. Corrupt variants (N_C = ``corrupt_within``), the expert acts uniformly
+at random over the navigation actions:
+    - ``corruption="sticky"`` (default, the paper's released code): from the first step at which
+      the agent has come within N_C of the goal, for the rest of the episode. "Within" is
+      upstream's count: the shortest path's length in its state graph, which ends in one extra
+      node joining the goal cells, so a state d actions from the goal is d + 1 away and the
+      corruption starts once the agent's closest d + 1 so far is at most N_C.
+    - ``corruption="current"`` (the appendix's wording): only while the agent's current distance
+      d is at most N_C.
+
+Failed-layout repetition (``repeat_failed_for``, the released code's
+``repeat_failed_task_for_min_steps``): after an episode with zero reward, the env replays the
+same layout while fewer than ``repeat_failed_for`` steps have been spent on it; a success, or
+that many steps, moves on to a new layout. The paper's code uses 1000 on LC, LC Corrupt, both
+Once Switch tasks and LC Faulty Switch (the ``CROSSING_TASKS`` defaults) and never in evaluation.
 
 Arguments of ``BatchedCrossing``
     num_envs        episodes stepped together
@@ -51,8 +65,14 @@ Arguments of ``BatchedCrossing``
     num_crossings   N, number of rivers
     switch          None, "once" or "faulty"
     corrupt_within  None or N_C >= 0
+    corruption      "sticky" or "current" (see above)
+    repeat_failed_for   steps a failed layout is replayed for (0: never)
+    lights_out      "zeros" or "distinct" (see above)
+    seed_split      "train" or "validation": the half of MiniGrid's seed range that layouts are
+                    drawn from, so that validation layouts are never training layouts
+                    (``layout_seed`` holds each env's current MiniGrid seed)
     max_steps       None (4 * size**2) or a positive integer
-    seed            seeds the per-env layouts and the corrupt expert's randomness
+    seed            seeds the per-episode layout seeds and the corrupt expert's randomness
 
 ``BatchedCrossing`` steps a list of MiniGrid envs in one loop (the training view, with the same
 interface as the other batched grid cores): MiniGrid moves the agent, rewards and ends episodes,
@@ -101,16 +121,27 @@ _DIR = ((1, 0), (0, 1), (-1, 0), (0, -1))
 UNREACHABLE = np.iinfo(np.int32).max
 _PREV, _NEXT = np.array([3, 0, 1, 2]), np.array([1, 2, 3, 0])  # d - 1 and d + 1 (mod 4)
 
+_REPEAT = 1000  # the released code's repeat_failed_task_for_min_steps on the tasks that use it
 CROSSING_TASKS: dict[str, dict[str, Any]] = {
-    "lc": dict(obstacle="lava", size=25, num_crossings=10, switch=None, corrupt_within=None),
-    "wc": dict(obstacle="wall", size=25, num_crossings=10, switch=None, corrupt_within=None),
-    "lc_once_switch": dict(obstacle="lava", size=15, num_crossings=7, switch="once", corrupt_within=None),
-    "wc_once_switch": dict(obstacle="wall", size=25, num_crossings=10, switch="once", corrupt_within=None),
-    "lc_faulty_switch": dict(obstacle="lava", size=9, num_crossings=4, switch="faulty", corrupt_within=None),
-    "wc_faulty_switch": dict(obstacle="wall", size=15, num_crossings=7, switch="faulty", corrupt_within=None),
-    "lc_corrupt": dict(obstacle="lava", size=15, num_crossings=7, switch=None, corrupt_within=10),
-    "wc_corrupt": dict(obstacle="wall", size=25, num_crossings=10, switch=None, corrupt_within=15),
+    "lc": dict(obstacle="lava", size=25, num_crossings=10, switch=None, corrupt_within=None,
+               repeat_failed_for=_REPEAT),
+    "wc": dict(obstacle="wall", size=25, num_crossings=10, switch=None, corrupt_within=None,
+               repeat_failed_for=0),
+    "lc_once_switch": dict(obstacle="lava", size=15, num_crossings=7, switch="once", corrupt_within=None,
+                           repeat_failed_for=_REPEAT),
+    "wc_once_switch": dict(obstacle="wall", size=25, num_crossings=10, switch="once", corrupt_within=None,
+                           repeat_failed_for=_REPEAT),
+    "lc_faulty_switch": dict(obstacle="lava", size=9, num_crossings=4, switch="faulty", corrupt_within=None,
+                             repeat_failed_for=_REPEAT),
+    "wc_faulty_switch": dict(obstacle="wall", size=15, num_crossings=7, switch="faulty", corrupt_within=None,
+                             repeat_failed_for=0),
+    "lc_corrupt": dict(obstacle="lava", size=15, num_crossings=7, switch=None, corrupt_within=10,
+                       repeat_failed_for=_REPEAT),
+    "wc_corrupt": dict(obstacle="wall", size=25, num_crossings=10, switch=None, corrupt_within=15,
+                       repeat_failed_for=0),
 }
+#: Layout seeds are drawn from one half of [0, 2**31): training from the lower, validation from the upper.
+_SEED_HALF = 2**30
 
 
 def distance_table(types: np.ndarray) -> np.ndarray:
@@ -256,6 +287,10 @@ class BatchedCrossing:
         corrupt_within: int | None = None,
         max_steps: int | None = None,
         seed: int | None = None,
+        corruption: str = "sticky",
+        repeat_failed_for: int = 0,
+        lights_out: str = "zeros",
+        seed_split: str = "train",
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -270,6 +305,15 @@ class BatchedCrossing:
             raise ValueError(f"switch must be None, 'once' or 'faulty', got {switch!r}")
         if corrupt_within is not None and (not isinstance(corrupt_within, (int, np.integer)) or corrupt_within < 0):
             raise ValueError(f"corrupt_within must be None or an integer >= 0, got {corrupt_within!r}")
+        if corruption not in ("sticky", "current"):
+            raise ValueError(f"corruption must be 'sticky' or 'current', got {corruption!r}")
+        if isinstance(repeat_failed_for, bool) or not isinstance(repeat_failed_for, (int, np.integer)) \
+                or repeat_failed_for < 0:
+            raise ValueError(f"repeat_failed_for must be an integer >= 0, got {repeat_failed_for!r}")
+        if lights_out not in ("zeros", "distinct"):
+            raise ValueError(f"lights_out must be 'zeros' or 'distinct', got {lights_out!r}")
+        if seed_split not in ("train", "validation"):
+            raise ValueError(f"seed_split must be 'train' or 'validation', got {seed_split!r}")
         if max_steps is None:
             max_steps = 4 * size**2
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
@@ -277,6 +321,8 @@ class BatchedCrossing:
         self.num_envs = int(num_envs)
         self.obstacle, self.size, self.num_crossings = obstacle, int(size), int(num_crossings)
         self.switch, self.corrupt_within, self.max_steps = switch, corrupt_within, int(max_steps)
+        self.corruption, self.repeat_failed_for = corruption, int(repeat_failed_for)
+        self.lights_out, self.seed_split = lights_out, seed_split
         self.num_actions = NUM_NAV_ACTIONS + (1 if switch else 0)
         try:
             from minigrid.envs.crossing import CrossingEnv
@@ -290,7 +336,8 @@ class BatchedCrossing:
         n = self.num_envs
         self.lights = np.ones(n, dtype=bool) if switch is None else np.zeros(n, dtype=bool)
         self._obs = np.zeros((n, VIEW, VIEW, 3), dtype=np.int64)
-        self._dark = np.broadcast_to(np.array(LIGHTS_OUT, dtype=np.int64), (VIEW, VIEW, 3))
+        dark_code = LIGHTS_OUT if lights_out == "distinct" else (0, 0, 0)
+        self._dark = np.broadcast_to(np.array(dark_code, dtype=np.int64), (VIEW, VIEW, 3))
         self._types: list[np.ndarray | None] = [None] * n
         # each episode's encoded layout, padded with walls: the views are read from it (_views)
         self._grids = np.empty((n, self.size + 2 * _PAD, self.size + 2 * _PAD, 3), dtype=np.int64)
@@ -299,6 +346,13 @@ class BatchedCrossing:
             env.gen_obs = _no_obs  # MiniGrid's own view is never needed
         self._dist: list[np.ndarray | None] = [None] * n
         self._expert_cache: np.ndarray | None = None
+        #: per env, the MiniGrid seed of the current layout
+        self.layout_seed = np.full(n, -1, dtype=np.int64)
+        # per env: steps spent on the layout, this episode's reward (layout repetition),
+        # and the closest the agent has been to the goal in upstream's count (sticky corruption)
+        self._layout_steps = np.zeros(n, dtype=np.int64)
+        self._episode_reward = np.zeros(n)
+        self._closest = np.full(n, np.iinfo(np.int64).max, dtype=np.int64)
 
     @classmethod
     def from_task(cls, task: str, num_envs: int, seed: int | None = None, **kwargs) -> "BatchedCrossing":
@@ -308,18 +362,45 @@ class BatchedCrossing:
         return cls(num_envs, seed=seed, **{**CROSSING_TASKS[task], **kwargs})
 
     # ---- episodes ------------------------------------------------------------------------------
-    def _start(self, i: int, seed: int | None) -> None:
+    def _new_layout_seed(self) -> int:
+        low = 0 if self.seed_split == "train" else _SEED_HALF
+        return int(self.rng.integers(low, low + _SEED_HALF))
+
+    def _start(self, i: int, seed: int) -> None:
         env = self.envs[i]
-        env.reset(seed=seed)
-        layout = _encode_grid(env.grid)
-        self._grids[i, _PAD:-_PAD, _PAD:-_PAD] = layout
-        self._types[i] = layout[:, :, 0]
-        self._dist[i] = None
+        same_layout = seed == self.layout_seed[i] and self._types[i] is not None
+        env.reset(seed=seed)  # the same seed gives the same layout, start and direction
+        if not same_layout:
+            layout = _encode_grid(env.grid)
+            self._grids[i, _PAD:-_PAD, _PAD:-_PAD] = layout
+            self._types[i] = layout[:, :, 0]
+            self._dist[i] = None
+            self.layout_seed[i] = seed
+            self._layout_steps[i] = 0
+        self._episode_reward[i] = 0.0
+        self._closest[i] = np.iinfo(np.int64).max
+        self._update_closest(i)
         if self.switch is None:
             self._obs[i] = self._views(np.array([i]))[0]
         else:
             self.lights[i] = False
             self._obs[i] = self._dark
+
+    def _update_closest(self, i: int) -> None:
+        """Sticky corruption's memory: the closest the agent of env ``i`` has been to the goal."""
+        if self.corrupt_within is None or self.corruption != "sticky":
+            return
+        (x, y), d = self.envs[i].agent_pos, self.envs[i].agent_dir
+        distance = int(self.distances(i)[x, y, d])
+        if distance != UNREACHABLE:  # lava, or the goal cell after the final step
+            self._closest[i] = min(self._closest[i], distance + 1)  # + 1: upstream's joined goal node
+
+    def _corrupt(self, i: int, distance: int) -> bool:
+        if self.corrupt_within is None:
+            return False
+        if self.corruption == "sticky":
+            return self._closest[i] <= self.corrupt_within
+        return distance <= self.corrupt_within
 
     def _views(self, idx: np.ndarray) -> np.ndarray:
         """MiniGrid's egocentric observation image of envs ``idx``, (k, 7, 7, 3) int64."""
@@ -345,17 +426,24 @@ class BatchedCrossing:
             raise ValueError("goals must be None for the crossing tasks (the goal is always bottom-right)")
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        seeds = self.rng.integers(0, 2**31 - 1, size=self.num_envs)
+        self._types = [None] * self.num_envs
         for i in range(self.num_envs):
-            self._start(i, int(seeds[i]))
+            self._start(i, self._new_layout_seed())
         self._expert_cache = None
         return self._obs.copy()
 
     def reset_done(self, done: np.ndarray) -> np.ndarray:
-        """Start new episodes where ``done`` (each env continues its own layout stream); returns all obs."""
+        """Start new episodes where ``done``; returns all observations.
+
+        A new episode gets a new layout, drawn from ``rng``, unless failed-layout repetition
+        replays the last one (see the module docstring).
+        """
         done = np.asarray(done, dtype=bool)
         for i in np.flatnonzero(done):
-            self._start(int(i), None)
+            i = int(i)
+            self._layout_steps[i] += self.envs[i].step_count
+            repeat = self._episode_reward[i] == 0 and self._layout_steps[i] < self.repeat_failed_for
+            self._start(i, int(self.layout_seed[i]) if repeat else self._new_layout_seed())
         if done.any():
             self._expert_cache = None
         return self._obs.copy()
@@ -390,7 +478,7 @@ class BatchedCrossing:
             for i, env in enumerate(self.envs):
                 (x, y), d = env.agent_pos, env.agent_dir
                 dist = self.distances(i)
-                if self.corrupt_within is not None and dist[x, y, d] <= self.corrupt_within:
+                if self._corrupt(i, int(dist[x, y, d])):
                     out[i] = self.rng.integers(NUM_NAV_ACTIONS)
                 else:
                     out[i] = expert_action_from_table(dist, self._types[i], int(x), int(y), int(d))
@@ -416,6 +504,8 @@ class BatchedCrossing:
                 lights[i] = (lights[i] or ai == SWITCH) if switch == "once" else ai == SWITCH
             _, r, term, trunc, _ = env.step(_MINIGRID_DONE if ai == SWITCH else ai)
             rewards[i], terminated[i], truncated[i] = r, term, trunc
+            self._episode_reward[i] += r
+            self._update_closest(i)
         lit = np.flatnonzero(lights)
         if len(lit) < n:
             out[:] = self._dark

@@ -25,8 +25,10 @@ Rules and rewards
     - Entering the code (observations 1 and 2): the correct next symbol advances the code
       (reward 0); after the 10th correct symbol the episode ends with +1. Any other action (a
       wrong symbol or a door) ends the episode with 0.
-    - Time limit ``max_steps`` (default 11 = one door + ten symbols, the paper's bound on an
-      episode's length): the episode is truncated with reward 0.
+    - Time limit ``max_steps`` (default 100, the paper's released code; 11 = one door + ten
+      symbols is the shortest limit that still lets the code be entered): the episode is truncated
+      with reward 0. Symbols pressed before choosing a door are no-ops, so with 100 steps a
+      policy can dither for a long time before it commits to a door.
 
 Expert (``expert_action``): opens the good door when choosing; enters the correct next symbol
 when entering the code (so that states reached only by the student are still supervised); 0 when
@@ -35,7 +37,7 @@ done.
 Arguments
     code        the door-0 code, a sequence of symbols in {0, 1, 2} (default ``DEFAULT_CODE``,
                 10 symbols, fixed for all episodes)
-    max_steps   time limit, >= 1 + len(code) so that the code can be entered (default 11)
+    max_steps   time limit, >= 1 + len(code) so that the code can be entered (default 100)
 
 Two views of one implementation: ``BatchedPoisonedDoors`` steps ``num_envs`` episodes at once in
 numpy (used for training), ``PoisonedDoorsEnv`` is the Gymnasium ``Env`` over a batch of one.
@@ -54,8 +56,10 @@ NUM_SYMBOLS = 3
 NUM_ACTIONS = NUM_SYMBOLS + NUM_DOORS
 NUM_OBSERVATIONS = 4
 CHOOSING, CHOSE_CODE_DOOR, ENTERING_CODE, DONE = 0, 1, 2, 3
-#: The fixed code that opens door 0 (drawn once with ``numpy.random.default_rng(0)``).
-DEFAULT_CODE: tuple[int, ...] = (2, 1, 1, 0, 0, 0, 0, 0, 0, 2)
+#: The fixed code that opens door 0: the released code's (Python's ``random`` seeded with the code
+#: length, 10, then ten ``randint(0, 2)``; checked by the tests). Any fixed code makes the same task.
+DEFAULT_CODE: tuple[int, ...] = (2, 0, 1, 1, 2, 0, 0, 1, 1, 1)
+DEFAULT_MAX_STEPS = 100
 
 __all__ = [
     "BatchedPoisonedDoors",
@@ -100,7 +104,8 @@ class BatchedPoisonedDoors:
     num_actions = NUM_ACTIONS
 
     def __init__(
-        self, num_envs: int, code: Sequence[int] = DEFAULT_CODE, max_steps: int = 11, seed: int | None = None
+        self, num_envs: int, code: Sequence[int] = DEFAULT_CODE, max_steps: int = DEFAULT_MAX_STEPS,
+        seed: int | None = None
     ) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -191,7 +196,8 @@ class PoisonedDoorsEnv(gym.Env):
 
     metadata = {"render_modes": ["ansi"]}
 
-    def __init__(self, code: Sequence[int] = DEFAULT_CODE, max_steps: int = 11, render_mode: str | None = None) -> None:
+    def __init__(self, code: Sequence[int] = DEFAULT_CODE, max_steps: int = DEFAULT_MAX_STEPS,
+                 render_mode: str | None = None) -> None:
         if render_mode not in (None, "ansi"):
             raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
         self.core = BatchedPoisonedDoors(1, code=code, max_steps=max_steps)
