@@ -49,6 +49,17 @@ def atomic_write_json(path: Path, obj: Any) -> None:
     atomic_write_bytes(Path(path), (json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n").encode())
 
 
+def read_json(path: str | Path) -> dict[str, Any]:
+    """A JSON file written by ``atomic_write_json`` (a clear error if it is missing or corrupt)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{str(path)!r} does not exist")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"{str(path)!r} is not valid JSON: {err}") from None
+
+
 def save_checkpoint(path: str | Path, tensors: dict[str, Any], card: dict[str, Any]) -> Path:
     """Write ``tensors`` (nested dicts of tensors and numbers) to ``path`` (.pt) and its JSON card."""
     import io

@@ -191,7 +191,8 @@ def test_cli_maps_onto_the_config(capsys):
 # ---------------------------------------------------------------- smoke runs ------------------
 def _small(tmp_path, task, method, **kw):
     return TrainConfig(task=task, method=method, total_steps=1000, num_envs=4, rollout_steps=25,
-                       eval_every=500, eval_episodes=8, out_dir=str(tmp_path), progress=False, **kw)
+                       eval_every=500, eval_episodes=8, out_dir=str(tmp_path), progress=False,
+                       **{"early_stop": False, **kw})
 
 
 @pytest.mark.parametrize("task", ["poisoned_doors", "lighthouse"])

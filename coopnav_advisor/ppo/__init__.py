@@ -5,8 +5,8 @@ directory; ``advisor-grid-train`` is the same from the command line.
 """
 
 from coopnav_advisor.ppo.config import TASK_DEFAULTS, TrainConfig
-from coopnav_advisor.ppo.ppo import evaluate, load_checkpoint, train
+from coopnav_advisor.ppo.ppo import evaluate, load_checkpoint, resume, train
 from coopnav_advisor.ppo.routines import METHODS, compose_policy_loss, stage_at
 
-__all__ = ["TrainConfig", "TASK_DEFAULTS", "train", "evaluate", "load_checkpoint", "METHODS",
+__all__ = ["TrainConfig", "TASK_DEFAULTS", "train", "resume", "evaluate", "load_checkpoint", "METHODS",
            "compose_policy_loss", "stage_at"]

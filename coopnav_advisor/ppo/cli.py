@@ -9,7 +9,7 @@ import typing
 from typing import Sequence
 
 from coopnav_advisor.grid import TASKS
-from coopnav_advisor.ppo.config import TrainConfig
+from coopnav_advisor.ppo.config import CHOICES, TrainConfig
 from coopnav_advisor.ppo.routines import METHODS
 
 __all__ = ["build_parser", "config_from_args", "main"]
@@ -27,8 +27,11 @@ def build_parser() -> argparse.ArgumentParser:
     """One flag per ``TrainConfig`` field (``--total-steps`` for ``total_steps``)."""
     parser = argparse.ArgumentParser(
         prog="advisor-grid-train",
-        description="Train PPO / imitation / ADVISOR on a grid task (PoisonedDoors, 2D-Lighthouse).",
+        description="Train PPO / imitation / ADVISOR on a grid task (PoisonedDoors, 2D-Lighthouse, MiniGrid "
+                    "crossings). Defaults are the paper's released code; --resume RUN_DIR continues a killed run.",
     )
+    parser.add_argument("--resume", default=None, metavar="RUN_DIR",
+                        help="continue the killed run in RUN_DIR from its last evaluation (other flags are ignored)")
     hints = typing.get_type_hints(TrainConfig)
     for field in dataclasses.fields(TrainConfig):
         flag = "--" + field.name.replace("_", "-")
@@ -39,6 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
             kwargs["choices"] = TASKS
         elif field.name == "method":
             kwargs["choices"] = METHODS
+        elif field.name in CHOICES:
+            kwargs["choices"] = CHOICES[field.name]
         if base is bool:
             kwargs["type"] = _parse_bool
             kwargs["metavar"] = "{true,false}"
@@ -52,7 +57,7 @@ def config_from_args(argv: Sequence[str] | None = None) -> TrainConfig:
     """Parse ``argv`` into a resolved ``TrainConfig`` (errors name the flag and allowed values)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    overrides = {k: v for k, v in vars(args).items() if v is not None}
+    overrides = {k: v for k, v in vars(args).items() if v is not None and k != "resume"}
     try:
         return TrainConfig(**overrides).resolved()
     except ValueError as exc:
@@ -61,9 +66,16 @@ def config_from_args(argv: Sequence[str] | None = None) -> TrainConfig:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    from coopnav_advisor.ppo.ppo import train  # torch import only after argument checks
+    parser = build_parser()
+    resume_dir = parser.parse_args(argv).resume
+    config = config_from_args(argv)
+    from coopnav_advisor.ppo.ppo import resume, train  # torch import only after argument checks
+    from coopnav_advisor.runs import RunExistsError
 
-    summary = train(config_from_args(argv))
+    try:
+        summary = resume(resume_dir, progress=config.progress) if resume_dir else train(config)
+    except (RunExistsError, FileNotFoundError, ValueError) as exc:
+        parser.error(str(exc))
     print(json.dumps(summary, indent=2))
 
 

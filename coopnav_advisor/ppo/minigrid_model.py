@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
-from coopnav_advisor.ppo.models import add_policy_heads
+from coopnav_advisor.ppo.models import add_policy_heads, init_lstm
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm
 
 __all__ = ["MiniGridActorCritic"]
@@ -39,7 +39,8 @@ __all__ = ["MiniGridActorCritic"]
 class MiniGridActorCritic(nn.Module):
     """Embedding(type/colour/state, 8 each) -> flatten 7x7x24 -> LSTM(128) -> actor, aux actor, critic."""
 
-    def __init__(self, num_actions: int, hidden: int = 128, embed_dim: int = 8, view: int = VIEW) -> None:
+    def __init__(self, num_actions: int, hidden: int = 128, embed_dim: int = 8, view: int = VIEW,
+                 head_init: str = "orthogonal") -> None:
         super().__init__()
         self.num_actions = num_actions
         self.hidden = hidden
@@ -49,7 +50,10 @@ class MiniGridActorCritic(nn.Module):
                              persistent=False)
         self.num_contents = OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2]  # possible (type, colour, state)
         self.lstm = nn.LSTM(view * view * 3 * embed_dim, hidden)
-        add_policy_heads(self, hidden, num_actions)
+        if head_init == "orthogonal":
+            lstm = self.lstm
+            init_lstm(lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
+        add_policy_heads(self, hidden, num_actions, head_init)
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """(B, 2 * hidden): the LSTM's h and c side by side."""

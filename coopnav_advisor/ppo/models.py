@@ -19,15 +19,44 @@ from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm
 __all__ = ["OneHotLinearActorCritic", "LSTMActorCritic", "build_model"]
 
 
-def add_policy_heads(model: nn.Module, hidden: int, num_actions: int) -> None:
+HEAD_INITS = ("orthogonal", "small")
+
+
+def add_policy_heads(model: nn.Module, hidden: int, num_actions: int, head_init: str = "orthogonal") -> None:
     """The recurrent models' three linear heads on the LSTM output: ``actor``, ADVISOR's
-    ``aux_actor`` and ``critic``, with small orthogonal actor initialisation."""
+    ``aux_actor`` and ``critic``, zero biases.
+
+    ``head_init="orthogonal"`` (the released code): the three heads are the rows of one
+    (2A + 1, hidden) matrix initialised orthogonally with gain 1 (AllenAct's
+    ``LinearAdvisorActorCritic``, main and auxiliary actors initialised independently).
+    ``"small"``: each head orthogonal on its own, actor gains 0.01 (a common PPO choice).
+    """
+    if head_init not in HEAD_INITS:
+        raise ValueError(f"head_init must be one of {', '.join(HEAD_INITS)}, got {head_init!r}")
     model.actor = nn.Linear(hidden, num_actions)
     model.aux_actor = nn.Linear(hidden, num_actions)
     model.critic = nn.Linear(hidden, 1)
-    for head, gain in ((model.actor, 0.01), (model.aux_actor, 0.01), (model.critic, 1.0)):
-        nn.init.orthogonal_(head.weight, gain)
+    heads = (model.actor, model.aux_actor, model.critic)
+    if head_init == "orthogonal":
+        joint = torch.empty(2 * num_actions + 1, hidden)
+        nn.init.orthogonal_(joint)
+        with torch.no_grad():
+            for head, rows in zip(heads, joint.split([num_actions, num_actions, 1])):
+                head.weight.copy_(rows)
+    else:
+        for head, gain in zip(heads, (0.01, 0.01, 1.0)):
+            nn.init.orthogonal_(head.weight, gain)
+    for head in heads:
         nn.init.zeros_(head.bias)
+
+
+def init_lstm(weight_ih: torch.Tensor, weight_hh: torch.Tensor, *biases: torch.Tensor) -> None:
+    """AllenAct's recurrent initialisation: orthogonal weight matrices, zero biases."""
+    with torch.no_grad():
+        nn.init.orthogonal_(weight_ih)
+        nn.init.orthogonal_(weight_hh)
+        for bias in biases:
+            bias.zero_()
 
 
 class OneHotLinearActorCritic(nn.Module):
@@ -75,13 +104,15 @@ class LSTMActorCritic(nn.Module):
     (the same as the MiniGrid model's).
     """
 
-    def __init__(self, obs_size: int, num_actions: int, hidden: int = 128) -> None:
+    def __init__(self, obs_size: int, num_actions: int, hidden: int = 128, head_init: str = "orthogonal") -> None:
         super().__init__()
         self.num_actions = num_actions
         self.hidden = hidden
         self.embed = nn.Embedding(obs_size, hidden)
         self.cell = nn.LSTMCell(hidden, hidden)
-        add_policy_heads(self, hidden, num_actions)
+        if head_init == "orthogonal":
+            init_lstm(self.cell.weight_ih, self.cell.weight_hh, self.cell.bias_ih, self.cell.bias_hh)
+        add_policy_heads(self, hidden, num_actions, head_init)
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """(B, 2 * hidden): the LSTM's h and c side by side."""
@@ -103,16 +134,20 @@ class LSTMActorCritic(nn.Module):
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
 
 
-def build_model(task: str, obs_size: int, num_actions: int) -> nn.Module:
-    """The appendix A.8 model of ``task`` ('lighthouse', 'poisoned_doors' or a MiniGrid crossing task)."""
+def build_model(task: str, obs_size: int, num_actions: int, head_init: str = "orthogonal") -> nn.Module:
+    """The appendix A.8 model of ``task`` ('lighthouse', 'poisoned_doors' or a MiniGrid crossing task).
+
+    ``head_init`` (recurrent models): "orthogonal" as the released code, or "small"; see
+    ``add_policy_heads``. The linear Lighthouse model starts at zero either way.
+    """
     from coopnav_advisor.grid import CROSSING_TASKS
 
     if task in CROSSING_TASKS:
         from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
 
-        return MiniGridActorCritic(num_actions)
+        return MiniGridActorCritic(num_actions, head_init=head_init)
     if task == "lighthouse":
         return OneHotLinearActorCritic(obs_size, num_actions)
     if task == "poisoned_doors":
-        return LSTMActorCritic(obs_size, num_actions)
+        return LSTMActorCritic(obs_size, num_actions, head_init=head_init)
     raise ValueError(f"unknown task {task!r}; allowed: lighthouse, poisoned_doors, {', '.join(CROSSING_TASKS)}")

@@ -1,0 +1,117 @@
+"""The run directory: one writer for what a training run leaves on disk.
+
+A run directory holds ``config.json`` (the resolved config, with the git commit it was trained
+at), CSV logs that grow one row at a time (``metrics.csv``, ``eval.csv``), checkpoints
+(``coopnav_advisor.checkpoint``: a state_dict plus a JSON card, written atomically) and a JSON
+file that marks the run finished (``summary.json``). Everything is written so that a crash leaves
+a directory that ``--resume`` can continue: CSV rows are flushed as they are written and, on
+resume, rows logged after the last checkpoint are dropped so that none is written twice.
+"""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+from pathlib import Path
+from typing import Any, Iterable
+
+from coopnav_advisor.checkpoint import atomic_write_json
+
+__all__ = ["RunDirectory", "RunExistsError", "git_commit"]
+
+
+class RunExistsError(FileExistsError):
+    """The run directory already holds a run (pass resume to continue it, or choose another)."""
+
+
+def git_commit() -> str | None:
+    """The commit of the checkout this library runs from (with ``+dirty`` for local changes), or
+    None outside a git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
+                                timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+dirty" if dirty else "")
+
+
+class CsvLog:
+    """An append-only CSV file with a fixed header, flushed after every row."""
+
+    def __init__(self, path: Path, fields: list[str]) -> None:
+        self.path, self.fields = path, fields
+        new = not path.exists() or path.stat().st_size == 0
+        self._file = open(path, "a", newline="")
+        self._writer = csv.DictWriter(self._file, fields)
+        if new:
+            self._writer.writeheader()
+            self._file.flush()
+
+    def write(self, row: dict[str, Any]) -> None:
+        self._writer.writerow(row)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class RunDirectory:
+    """The files of one run under ``path``; see the module docstring."""
+
+    CONFIG, SUMMARY = "config.json", "summary.json"
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.path / "checkpoints"
+
+    def exists(self) -> bool:
+        return (self.path / self.CONFIG).is_file()
+
+    def is_finished(self) -> bool:
+        return (self.path / self.SUMMARY).is_file()
+
+    def start(self, config: dict[str, Any], *, resume: bool) -> None:
+        """Create the directory and write ``config.json``; refuse to overwrite a run unless ``resume``."""
+        if resume:
+            if not self.exists():
+                raise FileNotFoundError(f"cannot resume: {str(self.path / self.CONFIG)!r} does not exist")
+            if self.is_finished():
+                raise ValueError(f"cannot resume {str(self.path)!r}: the run has already finished")
+            return
+        if self.exists():
+            raise RunExistsError(f"{str(self.path)!r} already holds a run; resume it or choose another name")
+        self.checkpoints.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(self.path / self.CONFIG, {**config, "git_commit": git_commit()})
+
+    def log(self, name: str, fields: list[str], *, keep_until_step: int | None = None) -> CsvLog:
+        """Open the CSV log ``name`` for appending. With ``keep_until_step``, rows of a later step
+        (written after the checkpoint a resumed run restarts from) are dropped first."""
+        path = self.path / name
+        if keep_until_step is not None and path.exists():
+            _truncate_after(path, keep_until_step)
+        return CsvLog(path, fields)
+
+    def write_json(self, name: str, data: dict[str, Any]) -> None:
+        atomic_write_json(self.path / name, data)
+
+
+def _truncate_after(path: Path, step: int) -> None:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    header, body = rows[0], rows[1:]
+    at = header.index("step")
+    kept: Iterable[list[str]] = [r for r in body if r and float(r[at]) <= step]
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(kept)
+    tmp.replace(path)
