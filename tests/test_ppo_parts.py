@@ -1,0 +1,321 @@
+"""The grid PPO trainer in parts: GAE, the update, the schedules, evaluation, the run directory.
+
+Each fidelity test pins one behaviour of the paper's released code (allenai/advisor on AllenAct)
+that the trainer reproduces by default.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from coopnav_advisor import checkpoint
+from coopnav_advisor.grid import make_batched
+from coopnav_advisor.ppo import TrainConfig, resume, train
+from coopnav_advisor.ppo import update as update_module
+from coopnav_advisor.ppo.models import build_model
+from coopnav_advisor.ppo.rollout import RolloutCollector, gae
+from coopnav_advisor.ppo.routines import Stage, compose_policy_loss, plan, value_loss
+from coopnav_advisor.ppo.update import UpdateSettings, minibatch_groups, normalise, ppo_update
+from coopnav_advisor.runs import RunExistsError
+
+
+def _cfg(tmp_path, **kw) -> TrainConfig:
+    base = dict(task="poisoned_doors", method="advisor", total_steps=2000, num_envs=4, rollout_steps=25,
+                eval_every=0, eval_episodes=12, out_dir=str(tmp_path), progress=False)
+    return TrainConfig(**{**base, **kw})
+
+
+def _rows(path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _settings(**kw) -> UpdateSettings:
+    base = dict(epochs=1, num_minibatches=2, clip=0.1, ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5, alpha=4.0,
+                static_weight=None, clip_value_loss=True, norm_adv=True, adv_norm_scope="rollout")
+    return UpdateSettings(**{**base, **kw})
+
+
+# ---- GAE -------------------------------------------------------------------------------------------
+def test_gae_by_hand_with_an_episode_end_and_the_bootstrap():
+    gamma, lam = 0.9, 0.5
+    rewards = torch.tensor([[1.0], [0.0], [2.0]])
+    values = torch.tensor([[0.5], [1.0], [0.2]])
+    dones = torch.tensor([[0.0], [1.0], [0.0]])  # the episode ends after step 1; step 2 starts a new one
+    next_value = torch.tensor([3.0])
+    d2 = 2.0 + gamma * 3.0 - 0.2  # bootstrap from the state after the rollout
+    d1 = 0.0 - 1.0  # no bootstrap across the episode end
+    d0 = 1.0 + gamma * 1.0 - 0.5
+    expected = torch.tensor([[d0 + gamma * lam * d1], [d1], [d2]])
+    torch.testing.assert_close(gae(rewards, values, dones, next_value, gamma, lam), expected)
+
+
+def test_gae_treats_truncation_as_termination():
+    """A time-limit end cuts the bootstrap like any other end (the released code's masks)."""
+    out = gae(torch.zeros(2, 1), torch.ones(2, 1), torch.tensor([[1.0], [0.0]]), torch.tensor([5.0]), 0.99, 1.0)
+    assert out[0, 0].item() == pytest.approx(-1.0)  # 0 - V, nothing from the next episode
+
+
+# ---- the update --------------------------------------------------------------------------------------
+def _collected(seed=0, T=12, B=4, rollouts=2):
+    torch.manual_seed(seed)
+    env = make_batched("poisoned_doors", B, seed=seed)
+    model = build_model("poisoned_doors", env.observation_size, env.num_actions)
+    collector = RolloutCollector(env, model, np.random.default_rng(seed))
+    for _ in range(rollouts):  # the last rollout starts from a non-zero recurrent state
+        rollout = collector.collect(T, [0.0] * T)
+    return model, rollout
+
+
+def test_first_minibatch_ratio_is_one_from_the_rollout_start_state(monkeypatch):
+    """Before the first optimiser step, the re-unrolled policy (from the rollout's first recurrent
+    state) gives exactly the stored log-probabilities: the PPO ratio is 1."""
+    model, rollout = _collected()
+    assert rollout.state0.abs().sum() > 0
+    seen = []
+
+    def spy(kind, logits, aux, teacher, actions, old_log_probs, *args, **kw):
+        new = torch.log_softmax(logits, -1).gather(-1, actions[:, None]).squeeze(-1)
+        seen.append(torch.exp(new - old_log_probs).detach())
+        return compose_policy_loss(kind, logits, aux, teacher, actions, old_log_probs, *args, **kw)
+
+    monkeypatch.setattr(update_module, "compose_policy_loss", spy)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    adv = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value, 0.99, 1.0)
+    ppo_update(model, optimizer, rollout, adv, Stage("rl", 0.0, False, True), _settings())
+    torch.testing.assert_close(seen[0], torch.ones_like(seen[0]), atol=1e-5, rtol=0)
+    assert not torch.allclose(seen[1], torch.ones_like(seen[1]), atol=1e-5)  # the model did change
+
+
+def test_advantages_are_normalised_over_the_whole_rollout(monkeypatch):
+    model, rollout = _collected()
+    adv = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value, 0.99, 1.0)
+    passed = []
+
+    def spy(kind, logits, aux, teacher, actions, old_log_probs, advantages, **kw):
+        passed.append(advantages.detach().clone())
+        return compose_policy_loss(kind, logits, aux, teacher, actions, old_log_probs, advantages, **kw)
+
+    monkeypatch.setattr(update_module, "compose_policy_loss", spy)
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.0)
+    ppo_update(model, optimizer, rollout, adv, Stage("rl", 0.0, False, True), _settings())
+    both = torch.cat(passed)
+    assert both.mean().abs() < 1e-5 and both.std().item() == pytest.approx(1.0, abs=1e-3)
+    assert any(p.mean().abs() > 1e-3 for p in passed)  # each half alone is not normalised
+    passed.clear()
+    ppo_update(model, optimizer, rollout, adv, Stage("rl", 0.0, False, True), _settings(adv_norm_scope="minibatch"))
+    assert all(p.mean().abs() < 1e-5 for p in passed)
+    torch.testing.assert_close(normalise(torch.tensor([1.0, 3.0])), torch.tensor([-1.0, 1.0]) / (2 ** 0.5 + 1e-5))
+
+
+def test_minibatches_are_fixed_contiguous_groups_in_random_order():
+    g = torch.Generator().manual_seed(0)
+    orders = {tuple(tuple(m.tolist()) for m in minibatch_groups(20, 2, g)) for _ in range(20)}
+    assert orders == {((*range(10),), (*range(10, 20),)), ((*range(10, 20),), (*range(10),))}
+
+
+def test_value_loss_is_allenacts_clipped_form():
+    v, old, ret = torch.tensor([1.0, 0.0, 2.0]), torch.tensor([0.0, 0.0, 2.5]), torch.tensor([3.0, 1.0, 0.0])
+    clipped = old + (v - old).clamp(-0.2, 0.2)
+    expected = 0.5 * torch.max((v - ret) ** 2, (clipped - ret) ** 2)
+    torch.testing.assert_close(value_loss(v, old, ret, 0.2), expected)
+    torch.testing.assert_close(value_loss(v, old, ret, None), 0.5 * (v - ret) ** 2)
+    assert value_loss(v, old, ret, 0.2)[0] > value_loss(v, old, ret, None)[0]  # clipping bound the move
+
+
+def test_static_mix_is_the_plain_sum_by_default():
+    torch.manual_seed(0)
+    logits, aux = torch.randn(6, 7), torch.randn(6, 7)
+    teacher, actions = torch.randint(7, (6,)), torch.randint(7, (6,))
+    old, adv = torch.randn(6), torch.randn(6)
+    kw = dict(clip=0.1, ent_coef=0.01, alpha=4.0)
+    _, il = compose_policy_loss("il", logits, aux, teacher, actions, old, adv, **kw)
+    _, rl = compose_policy_loss("rl", logits, aux, teacher, actions, old, adv, **kw)
+    _, static = compose_policy_loss("static", logits, aux, teacher, actions, old, adv, **kw)
+    torch.testing.assert_close(static["main"], il["main"] + rl["main"])
+    _, convex = compose_policy_loss("static", logits, aux, teacher, actions, old, adv, static_weight=0.5, **kw)
+    torch.testing.assert_close(convex["main"], 0.5 * il["main"] + 0.5 * rl["main"])
+
+
+# ---- schedules ---------------------------------------------------------------------------------------
+def test_lr_decays_linearly_on_the_global_step(tmp_path):
+    train(_cfg(tmp_path, lr=0.01, method="bc_then_ppo"))
+    rows = _rows(tmp_path / "poisoned_doors-bc_then_ppo-s0" / "metrics.csv")
+    lrs = [float(r["lr"]) for r in rows]
+    # update k runs at lr * (1 - k * 100 / 2000), set before its rollout (AllenAct steps after each update)
+    assert lrs == pytest.approx([0.01 * (1 - k * 100 / 2000) for k in range(20)])
+    train(_cfg(tmp_path, lr=0.01, lr_schedule="constant", name="constant"))
+    assert {float(r["lr"]) for r in _rows(tmp_path / "constant" / "metrics.csv")} == {0.01}
+
+
+def test_clip_decays_within_each_stage_and_restarts(tmp_path):
+    train(_cfg(tmp_path, method="dagger_then_ppo", stage_split=0.5))
+    rows = _rows(tmp_path / "poisoned_doors-dagger_then_ppo-s0" / "metrics.csv")
+    clips = [float(r["clip"]) for r in rows]
+    stages = [r["stage"] for r in rows]
+    assert stages == ["il"] * 10 + ["rl"] * 10
+    expected = [0.1 * (1 - (k + 1) / 10) for k in range(10)] * 2  # 1000 steps per stage, 100 per update
+    assert clips == pytest.approx(expected, abs=1e-5)
+    tf = [float(r["teacher_forcing"]) for r in rows]
+    assert tf[0] == 1.0 and tf[9] == pytest.approx(0.1) and set(tf[10:]) == {0.0}
+
+
+def test_stage_plan_rounds_like_the_released_code():
+    stages = plan("bc_then_ppo", 300_000, 0.3333)
+    assert [s.steps for s in stages] == [int(300_000 * 0.3333), 300_000 - int(300_000 * 0.3333)]
+    assert [s.loss for s in plan("dagger_then_advisor", 100, 0.5)] == ["il", "advisor"]
+
+
+def test_task_defaults_are_the_papers_budgets_and_evaluation():
+    wc = TrainConfig(task="wc_corrupt").resolved()
+    assert (wc.total_steps, wc.eval_every, wc.eval_episodes) == (1_000_000, 250_000, 1000)
+    assert (wc.corruption, wc.repeat_failed_for, wc.lights_out) == ("sticky", 0, "zeros")
+    assert TrainConfig(task="lc_once_switch").resolved().repeat_failed_for == 1000
+    pd = TrainConfig(task="poisoned_doors").resolved()
+    assert (pd.total_steps, pd.eval_every, pd.max_steps, pd.static_weight) == (300_000, 75_000, 100, None)
+    lh = TrainConfig(task="lighthouse").resolved()
+    assert (lh.lr, lh.alpha, lh.early_stop, lh.eval_every, lh.eval_episodes) == (0.0242, 20.0, True, 0, 200)
+    assert (pd.lr_schedule, pd.adam_eps, pd.head_init, pd.clip_value_loss, pd.adv_norm_scope) == (
+        "linear", 1e-8, "orthogonal", True, "rollout")
+
+
+def test_lighthouse_stops_early_near_optimal(tmp_path):
+    """bc_tf1 acts as the expert, so its training episodes are optimal from the start: the run stops
+    as soon as 50 of them average within 5% of the optimal length."""
+    cfg = _cfg(tmp_path, task="lighthouse", method="bc_tf1", world_radius=4, view_radius=4, total_steps=40_000,
+               num_envs=10, rollout_steps=50)
+    summary = train(cfg)
+    assert summary["stopped_early"] and summary["steps"] < 40_000
+    cfg2 = _cfg(tmp_path, task="lighthouse", method="bc_tf1", world_radius=4, view_radius=4, total_steps=4_000,
+                num_envs=10, rollout_steps=50, early_stop=False, name="no-stop")
+    assert train(cfg2)["steps"] == 4_000
+
+
+def test_heads_and_lstm_are_initialised_as_released():
+    torch.manual_seed(0)
+    for task, obs_size, actions in (("poisoned_doors", 4, 7), ("lc_once_switch", 12, 4)):
+        model = build_model(task, obs_size, actions)
+        joint = torch.cat([model.actor.weight, model.aux_actor.weight, model.critic.weight])
+        torch.testing.assert_close(joint @ joint.t(), torch.eye(2 * actions + 1), atol=1e-5, rtol=0)  # gain 1
+        for head in (model.actor, model.aux_actor, model.critic):
+            assert head.bias.abs().sum() == 0
+        w_hh = model.cell.weight_hh if task == "poisoned_doors" else model.lstm.weight_hh_l0
+        torch.testing.assert_close(w_hh.t() @ w_hh, torch.eye(w_hh.shape[1]), atol=1e-5, rtol=0)
+    small = build_model("poisoned_doors", 4, 7, head_init="small")
+    assert small.actor.weight.abs().max() < 0.05
+
+
+def test_adam_eps_is_torchs_default(tmp_path):
+    train(_cfg(tmp_path, eval_every=1000))
+    tensors, _ = checkpoint.load_checkpoint(tmp_path / "poisoned_doors-advisor-s0" / "checkpoints" / "last.pt")
+    assert tensors["optimizer"]["param_groups"][0]["eps"] == 1e-8
+
+
+# ---- evaluation ----------------------------------------------------------------------------------------
+def test_evaluation_does_not_change_training(tmp_path):
+    """Evaluation draws from its own generators: how often it runs leaves training untouched."""
+    a = _cfg(tmp_path, eval_every=0, name="a")
+    b = _cfg(tmp_path, eval_every=300, name="b")
+    train(a)
+    train(b)
+    drop = ("wall_time",)
+    rows_a = [{k: v for k, v in r.items() if k not in drop} for r in _rows(tmp_path / "a" / "metrics.csv")]
+    rows_b = [{k: v for k, v in r.items() if k not in drop} for r in _rows(tmp_path / "b" / "metrics.csv")]
+    assert rows_a == rows_b
+    final_a = _rows(tmp_path / "a" / "eval.csv")[-1]
+    final_b = _rows(tmp_path / "b" / "eval.csv")[-1]
+    assert final_a["mean_return"] == final_b["mean_return"]  # the same validation episodes
+
+
+def test_evaluation_keeps_up_when_an_update_spans_several_intervals(tmp_path):
+    """100 steps per update, an evaluation every 30: one evaluation per update, never a backlog."""
+    train(_cfg(tmp_path, eval_every=30, total_steps=500))
+    steps = [int(r["step"]) for r in _rows(tmp_path / "poisoned_doors-advisor-s0" / "eval.csv")]
+    assert steps == [100, 200, 300, 400, 500]
+
+
+# ---- the run directory ---------------------------------------------------------------------------------
+def test_a_run_is_never_overwritten(tmp_path):
+    cfg = _cfg(tmp_path, total_steps=200)
+    train(cfg)
+    with pytest.raises(RunExistsError, match="already holds a run"):
+        train(cfg)
+    config = json.loads((tmp_path / "poisoned_doors-advisor-s0" / "config.json").read_text())
+    assert "git_commit" in config
+
+
+def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
+    cfg = _cfg(tmp_path, eval_every=500, total_steps=2000)
+    run = tmp_path / "poisoned_doors-advisor-s0"
+    real_update, calls = update_module.ppo_update, {"n": 0}
+
+    def dies_at_update_13(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] == 13:
+            raise KeyboardInterrupt  # killed between evaluations (the last at step 1000)
+        return real_update(*args, **kw)
+
+    from coopnav_advisor.ppo import ppo as ppo_module
+
+    monkeypatch.setattr(ppo_module, "ppo_update", dies_at_update_13)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg)
+    assert not (run / "summary.json").exists()
+    saved, _ = checkpoint.load_checkpoint(run / "checkpoints" / "last.pt")
+    assert saved["counters"]["step"] == 1000
+    monkeypatch.setattr(ppo_module, "ppo_update", real_update)
+
+    restored = {}
+    real_restore = ppo_module._restore
+
+    def spy_restore(run_dir, model, optimizer, rng):
+        counters = real_restore(run_dir, model, optimizer, rng)
+        restored["model"] = {k: v.clone() for k, v in model.state_dict().items()}
+        restored["optimizer"] = copy.deepcopy(optimizer.state_dict())  # training goes on in place
+        return counters
+
+    monkeypatch.setattr(ppo_module, "_restore", spy_restore)
+    summary = resume(run, progress=False)
+    for name, tensor in saved["model"].items():
+        torch.testing.assert_close(restored["model"][name], tensor, rtol=0, atol=0)
+    for key, state in saved["optimizer"]["state"].items():
+        for name, tensor in state.items():
+            torch.testing.assert_close(restored["optimizer"]["state"][key][name], tensor, rtol=0, atol=0)
+    assert summary["steps"] == 2000
+    steps = [int(r["step"]) for r in _rows(run / "metrics.csv")]
+    assert steps == list(range(100, 2001, 100))  # rows after the checkpoint were dropped, none twice
+    assert [int(r["step"]) for r in _rows(run / "eval.csv")] == [500, 1000, 1500, 2000]
+    with pytest.raises(ValueError, match="already finished"):
+        resume(run, progress=False)
+
+
+def test_resume_of_a_run_without_a_checkpoint_says_so(tmp_path):
+    from coopnav_advisor.runs import RunDirectory
+
+    run = RunDirectory(tmp_path / "r")
+    run.start({"task": "poisoned_doors", "method": "advisor", "total_steps": 200, "num_envs": 4,
+               "rollout_steps": 25, "progress": False}, resume=False)
+    with pytest.raises(checkpoint.CheckpointNotFoundError, match="no checkpoint yet"):
+        resume(tmp_path / "r", progress=False)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        resume(tmp_path / "missing", progress=False)
+
+
+def test_cli_resume(tmp_path, capsys):
+    from coopnav_advisor.ppo.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["--resume", str(tmp_path / "nothing")])
+    assert "does not exist" in capsys.readouterr().err
+    assert math.isfinite(train(_cfg(tmp_path, total_steps=200))["mean_return"])
+    with pytest.raises(SystemExit):
+        main(["--task", "poisoned_doors", "--total-steps", "200", "--num-envs", "4", "--rollout-steps", "25",
+              "--out-dir", str(tmp_path), "--progress", "false"])
+    assert "already holds a run" in capsys.readouterr().err
