@@ -12,7 +12,7 @@
 Rules, the same for every field:
 
 - ``--total-steps`` for ``total_steps``; a field with ``metadata={"positional": True}`` is a
-  positional argument instead.
+  positional argument instead. A field without a default is required.
 - The type comes from the annotation: ``int``, ``float`` (``inf`` parses; write ``--flag=-inf`` for minus infinity),
   ``str``, ``bool`` (``--flag true|false``, also 1/0 and yes/no), ``Optional[X]`` (``none``
   gives None), ``Literal[...]`` (its values become the choices).
@@ -155,6 +155,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, exclu
             parser.add_argument(f.name, **kwargs)
         else:
             kwargs["default"] = argparse.SUPPRESS  # not given: the dataclass default applies
+            kwargs["required"] = default is dataclasses.MISSING
             kwargs["dest"] = f.name
             parser.add_argument("--" + f.name.replace("_", "-"), **kwargs)
     return parser

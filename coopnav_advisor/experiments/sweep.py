@@ -1,0 +1,341 @@
+"""The sweep driver: plan the trials of a spec, run the missing ones, record them, report status.
+
+An output directory ``DIR`` of ``advisor-sweep run SPEC --out DIR`` holds:
+
+- ``spec.toml``: the spec as given (the latest run's), and ``plan.json``: its trials;
+- ``records.jsonl``: one line per finished trial (its validation curve and resolved config),
+  appended by the driver only, after the worker has handed the trial back;
+- ``trials.csv``: the flat table the reports read, rewritten (atomically) from the records after
+  every trial: one row per trial and evaluation step, with task, routine, trial id, draw,
+  environment seed, every varied hyperparameter, step, validation reward and the task's other
+  metrics;
+- ``failures.jsonl``: the error of each trial that failed (it is tried again on the next run);
+- ``runs/``: the run directories (checkpoints; not meant for git), ``runs/events.log``.
+
+The driver can be killed at any time and rerun with the same command: finished trials are in
+``records.jsonl`` or, if the driver died before recording them, finished on disk and only read
+back; killed trials resume from their last checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import fcntl
+import io
+import json
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from coopnav_advisor.checkpoint import atomic_write_bytes, atomic_write_json
+from coopnav_advisor.experiments.executors import LocalExecutor, default_jobs_and_threads, lock_holder
+from coopnav_advisor.experiments.spec import SpecError, Trial, load_spec
+from coopnav_advisor.experiments.tasks import trainer_for
+
+__all__ = ["run_sweep", "check_spec", "sweep_status", "format_status", "watch_status", "driver_pid", "load_records",
+           "load_plan", "trials_table", "write_trials_csv", "SweepRun", "TrialState", "SweepError", "SpecError",
+           "TRIALS_CSV", "RECORDS", "PLAN"]
+
+SPEC_COPY = "spec.toml"
+PLAN = "plan.json"
+RECORDS = "records.jsonl"
+FAILURES = "failures.jsonl"
+TRIALS_CSV = "trials.csv"
+DRIVER_LOCK = ".driver.lock"
+ID_COLUMNS = ["task", "routine", "trial_id", "draw", "seed"]
+
+
+class SweepError(RuntimeError):
+    """The sweep cannot run or report as asked (a clear one-line message)."""
+
+
+# ---- records ---------------------------------------------------------------------------------
+
+def _read_jsonl(path: Path, repair: bool = False) -> list[dict[str, Any]]:
+    """The JSON lines of ``path``. With ``repair``, a last line cut short by a kill is cut off the
+    file, so that the next append starts on a line of its own."""
+    if not path.is_file():
+        return []
+    data = path.read_bytes()
+    if repair and data and not data.endswith(b"\n"):
+        data = data[: data.rfind(b"\n") + 1]
+        with open(path, "r+b") as f:
+            f.truncate(len(data))
+    out = []
+    for line in data.decode().splitlines():
+        with contextlib.suppress(json.JSONDecodeError):
+            out.append(json.loads(line))
+    return out
+
+
+def _append_jsonl(path: Path, obj: dict[str, Any]) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(obj, sort_keys=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def load_records(out: str | Path, repair: bool = False) -> dict[str, dict[str, Any]]:
+    """Finished trials of the sweep in ``out``, by trial id (the first record of an id wins)."""
+    records: dict[str, dict[str, Any]] = {}
+    for record in _read_jsonl(Path(out) / RECORDS, repair=repair):
+        records.setdefault(record["trial_id"], record)
+    return records
+
+
+def load_plan(out: str | Path) -> dict[str, Any]:
+    path = Path(out) / PLAN
+    if not path.is_file():
+        raise SweepError(f"{out} holds no sweep (no {PLAN}); start one with advisor-sweep run SPEC --out {out}")
+    plan = json.loads(path.read_text())
+    plan["trials"] = [Trial.from_json(t) for t in plan["trials"]]
+    return plan
+
+
+def trials_table(trials: list[Trial], records: dict[str, dict[str, Any]]) -> tuple[list[str], list[dict[str, Any]]]:
+    """Columns and rows of trials.csv for the finished ``trials`` (plan order, then step)."""
+    varied = sorted({name for t in trials for name in t.varied if name != "seed"})
+    report_fields = sorted({f for t in trials for f in trainer_for(t.task).report_fields} - set(varied))
+    metric_columns: list[str] = []
+    rows = []
+    for trial in trials:
+        record = records.get(trial.trial_id)
+        if record is None:
+            continue
+        config = record["config"]
+        head = {"task": trial.task, "routine": trial.routine, "trial_id": trial.trial_id,
+                "draw": "" if trial.draw is None else trial.draw, "seed": config.get("seed", "")}
+        head.update({k: trial.params.get(k, "") for k in varied})  # blank: this routine does not draw it
+        head.update({k: trial.params.get(k, config.get(k, "")) for k in report_fields})
+        for point in record["curve"]:
+            for key in point:
+                if key not in ("step", "reward") and key not in metric_columns:
+                    metric_columns.append(key)
+            rows.append({**head, **point})
+    return ID_COLUMNS + varied + report_fields + ["step", "reward"] + metric_columns, rows
+
+
+def write_trials_csv(out: Path, trials: list[Trial], records: dict[str, dict[str, Any]]) -> Path:
+    columns, rows = trials_table(trials, records)
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_bytes(out / TRIALS_CSV, buffer.getvalue().encode())
+    return out / TRIALS_CSV
+
+
+# ---- run -------------------------------------------------------------------------------------
+
+@dataclass
+class SweepRun:
+    """What one ``run_sweep`` call did."""
+
+    total: int
+    done: int
+    ran: int = 0  # trials handed back by workers in this call
+    failed: dict[str, str] = field(default_factory=dict)  # trial id -> one-line error
+
+    @property
+    def complete(self) -> bool:
+        return self.done == self.total
+
+
+@contextlib.contextmanager
+def _driver_lock(out: Path) -> Iterator[None]:
+    fd = os.open(out / DRIVER_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 100, 0).decode().strip()
+            raise SweepError(f"another advisor-sweep run is driving {out} (pid {holder}); "
+                             "wait for it, or stop it first") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
+def driver_pid(out: str | Path) -> int | None:
+    """The pid of the driver running the sweep in ``out``, or None."""
+    path = Path(out) / DRIVER_LOCK
+    if not path.is_file():
+        return None
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        return None
+    except BlockingIOError:
+        text = os.pread(fd, 100, 0).decode().strip()
+        return int(text) if text.isdigit() else -1
+    finally:
+        os.close(fd)
+
+
+def _one_line(err: BaseException) -> str:
+    text = f"{type(err).__name__}: {err}".strip().splitlines()
+    return text[0] if text else type(err).__name__
+
+
+def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, threads: int | None = None,
+              echo: Callable[[str], None] = print) -> SweepRun:
+    """Run every trial of the spec that has no record in ``out`` yet; return what happened.
+
+    ``executor``: a ``LocalExecutor`` (default, one job per core) or a ``RayExecutor``.
+    ``threads``: torch threads per trial (default: the cores divided among the local jobs).
+    """
+    spec = load_spec(spec_path)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    executor = executor or LocalExecutor()
+    threads = threads if threads is not None else default_jobs_and_threads(getattr(executor, "jobs", None))[1]
+    runs_root = out / "runs"
+    trials = spec.trials()
+    with _driver_lock(out):
+        previous = (out / SPEC_COPY).read_text() if (out / SPEC_COPY).is_file() else None
+        text = Path(spec_path).read_text()
+        if previous is not None and previous != text:
+            echo(f"note: {out / SPEC_COPY} differs from {spec_path}; the sweep now follows {spec_path} "
+                 "(trials both share are kept)")
+        if Path(spec_path).resolve() != (out / SPEC_COPY).resolve():
+            atomic_write_bytes(out / SPEC_COPY, text.encode())
+        atomic_write_json(out / PLAN, {"name": spec.name, "description": spec.description, "trainer": spec.trainer.name,
+                                       "runs": "runs", "trials": [t.to_json() for t in trials]})
+        records = load_records(out, repair=True)
+        _read_jsonl(out / FAILURES, repair=True)
+        todo = [t for t in trials if t.trial_id not in records]
+        result = SweepRun(total=len(trials), done=len(trials) - len(todo))
+        echo(f"{spec.name}: {len(trials)} trials, {result.done} done, {len(todo)} to run on "
+             f"{executor.describe()} ({threads} thread{'s' * (threads > 1)} each)")
+        write_trials_csv(out, trials, records)
+        for trial, outcome in executor.run(todo, str(runs_root), threads):
+            if isinstance(outcome, BaseException):
+                message = _one_line(outcome)
+                result.failed[trial.trial_id] = message
+                _append_jsonl(out / FAILURES, {"trial_id": trial.trial_id, "time": round(time.time(), 3),
+                                               "error": message, "traceback": "".join(
+                                                   traceback.format_exception(outcome))[-4000:]})
+                echo(f"FAILED {trial.dir_name}: {message}")
+                continue
+            if trial.trial_id in records:  # handed back twice (cannot happen with one driver)
+                continue
+            record = {**trial.to_json(), "curve": outcome.curve, "config": outcome.config,
+                      "trained": outcome.trained, "resumed": outcome.resumed,
+                      "wall_time": round(outcome.wall_time, 2), "host": outcome.host, "recorded": round(time.time(), 3)}
+            _append_jsonl(out / RECORDS, record)
+            records[trial.trial_id] = record
+            result.done += 1
+            result.ran += 1
+            write_trials_csv(out, trials, records)
+            final = outcome.curve[-1]["reward"] if outcome.curve else float("nan")
+            how = "resumed, " if outcome.resumed else "" if outcome.trained else "already finished, "
+            echo(f"[{result.done}/{result.total}] {trial.dir_name}: final reward {final:.3f} "
+                 f"({how}{outcome.wall_time:.0f} s)")
+    echo(f"{spec.name}: {result.done}/{result.total} done" + (f", {len(result.failed)} failed" if result.failed else "")
+         + f"; results in {out / TRIALS_CSV}")
+    return result
+
+
+# ---- status ----------------------------------------------------------------------------------
+
+@dataclass
+class TrialState:
+    trial: Trial
+    state: str  # "done" | "running" | "failed" | "to do"
+    step: int = 0  # environment steps reached (running or killed trials)
+    budget: int = 0
+    note: str = ""  # who runs it, or the failure
+
+
+def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
+    trainer = trainer_for(trial.task)
+    budget = trial.params.get(trainer.budget_field)
+    config_path = run_dir / "config.json"
+    if config_path.is_file():
+        with contextlib.suppress(ValueError, OSError):
+            budget = json.loads(config_path.read_text()).get(trainer.budget_field, budget)
+    if budget is None:
+        budget = trainer.fields()[trainer.budget_field].default
+    step = 0
+    metrics = run_dir / "metrics.csv"
+    if metrics.is_file():
+        with contextlib.suppress(OSError, ValueError):
+            lines = metrics.read_text().splitlines()
+            if len(lines) > 1:
+                header, last = lines[0].split(","), lines[-1].split(",")
+                step = int(float(last[header.index("step")]))
+    return step, int(budget)
+
+
+def sweep_status(out: str | Path) -> list[TrialState]:
+    """The state of every planned trial of the sweep in ``out``."""
+    out = Path(out)
+    plan = load_plan(out)
+    runs_root = out / plan.get("runs", "runs")
+    records = load_records(out)
+    failures = {f["trial_id"]: f for f in _read_jsonl(out / FAILURES)}
+    states = []
+    for trial in plan["trials"]:
+        if trial.trial_id in records:
+            states.append(TrialState(trial, "done"))
+            continue
+        step, budget = _progress(trial, runs_root / trial.dir_name)
+        holder = lock_holder(runs_root, trial.trial_id)
+        if holder is not None:
+            states.append(TrialState(trial, "running", step, budget, f"pid {holder.split()[-1]} on {holder.split()[0]}"))
+        elif trial.trial_id in failures:
+            states.append(TrialState(trial, "failed", step, budget, failures[trial.trial_id]["error"]))
+        else:
+            states.append(TrialState(trial, "to do", step, budget, "killed, will resume" if step else ""))
+    return states
+
+
+def _bar(fraction: float, width: int = 30) -> str:
+    filled = int(round(max(0.0, min(1.0, fraction)) * width))
+    return "[" + "#" * filled + "." * (width - filled) + "]"
+
+
+def format_status(out: str | Path, states: list[TrialState] | None = None, width: int = 30) -> str:
+    """A few lines: counts, an overall progress bar, one bar per running trial, the failures."""
+    states = sweep_status(out) if states is None else states
+    counts = {s: sum(1 for t in states if t.state == s) for s in ("done", "running", "failed", "to do")}
+    total = len(states)
+    partial = sum(t.step / t.budget for t in states if t.state != "done" and t.budget)
+    fraction = (counts["done"] + partial) / total if total else 1.0
+    pid = driver_pid(out)
+    plan = load_plan(out)
+    lines = [f"{plan['name']}: {total} trials: " + ", ".join(f"{n} {s}" for s, n in counts.items()),
+             f"{_bar(fraction, width)} {100 * fraction:5.1f}%  "
+             + (f"driver running (pid {pid})" if pid else "no driver running")]
+    for t in states:
+        if t.state == "running":
+            frac = t.step / t.budget if t.budget else 0.0
+            lines.append(f"  running {t.trial.dir_name} {_bar(frac, 20)} {t.step:,}/{t.budget:,} steps ({t.note})")
+    for t in states:
+        if t.state == "failed":
+            lines.append(f"  failed  {t.trial.dir_name}: {t.note}")
+    return "\n".join(lines)
+
+
+def watch_status(out: str | Path, every: float, echo: Callable[[str], None] = print) -> None:
+    """Print the status every ``every`` seconds until no driver is running the sweep."""
+    while True:
+        echo(format_status(out))
+        if driver_pid(out) is None:
+            return
+        time.sleep(every)
+
+
+def check_spec(spec_path: str | Path) -> str:
+    """One line saying what the spec would run (or raise ``SpecError``)."""
+    spec = load_spec(spec_path)
+    trials = spec.trials()
+    return (f"{spec.name}: {len(trials)} trials ({len(spec.tasks)} task(s) x {len(spec.routines)} routine(s)"
+            + (f" x {spec.draws} draws" if spec.draws else "") + ")")
+

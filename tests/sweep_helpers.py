@@ -1,0 +1,43 @@
+"""Shared pieces of the sweep tests: tiny PoisonedDoors specs and readers of a sweep's files."""
+
+import csv
+import textwrap
+from collections import Counter
+from pathlib import Path
+
+from coopnav_advisor.experiments.executors import read_events
+
+
+def write_spec(path: Path, *, routines=("advisor", "bc"), draws=2, total_steps=4000, eval_every=2000,
+               name="tiny", extra="") -> Path:
+    """A PoisonedDoors sweep of a few thousand steps per trial (seconds each)."""
+    path.write_text(textwrap.dedent(f"""
+        name = "{name}"
+        task = "poisoned_doors"
+        routines = {list(routines)!r}
+        draws = {draws}
+        seed = 0
+        [fixed]
+        total_steps = {total_steps}
+        eval_every = {eval_every}
+        eval_episodes = 20
+    """).replace("'", '"') + extra)
+    return path
+
+
+def read_trials_csv(out: Path) -> list[dict]:
+    with open(out / "trials.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def events_by_kind(out: Path, kind: str) -> Counter:
+    return Counter(e["trial_id"] for e in read_events(out / "runs") if e["event"] == kind)
+
+
+def metrics_by_trial(rows: list[dict]) -> dict:
+    """trial id -> [(step, reward, episode length, success rate)]: everything but wall times."""
+    table: dict = {}
+    for r in rows:
+        table.setdefault(r["trial_id"], []).append(
+            (int(r["step"]), float(r["reward"]), float(r["mean_episode_length"]), float(r["success_rate"])))
+    return table

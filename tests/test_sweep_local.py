@@ -1,0 +1,245 @@
+"""The sweep driver on the local process pool: trials.csv, records, status, reruns, failures,
+and a driver SIGKILLed mid-sweep then rerun finishing every trial exactly once."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from coopnav_advisor.experiments import cli
+from coopnav_advisor.experiments.executors import LocalExecutor, lock_holder, run_trial
+from coopnav_advisor.experiments.spec import load_spec
+from coopnav_advisor.experiments.sweep import (
+    SweepError, _driver_lock, format_status, load_records, run_sweep, sweep_status,
+)
+from sweep_helpers import events_by_kind, metrics_by_trial, read_trials_csv, write_spec
+
+
+class InProcess:
+    """Runs trials one after another in the test's own process (no pool to start)."""
+
+    jobs = 1
+
+    def describe(self):
+        return "this process"
+
+    def run(self, todo, runs_root, threads):
+        for trial in todo:
+            try:
+                yield trial, run_trial(trial, runs_root, threads)
+            except Exception as err:
+                yield trial, err
+
+
+def test_every_trial_recorded_once_with_its_curve(local_sweep):
+    spec_path, out, result = local_sweep
+    assert result.complete and result.ran == 4 and not result.failed
+    trials = load_spec(spec_path).trials()
+    rows = read_trials_csv(out)
+    assert list(rows[0]) == ["task", "routine", "trial_id", "draw", "seed", "alpha", "lr", "step", "reward",
+                             "mean_episode_length", "success_rate", "wall_time"]
+    by_trial = metrics_by_trial(rows)
+    assert set(by_trial) == {t.trial_id for t in trials}
+    for trial in trials:
+        assert [s for s, *_ in by_trial[trial.trial_id]] == [2000, 4000]  # one row per evaluation
+        trial_rows = [r for r in rows if r["trial_id"] == trial.trial_id]
+        assert {r["routine"] for r in trial_rows} == {trial.routine}
+        assert float(trial_rows[0]["lr"]) == trial.params["lr"] and int(trial_rows[0]["seed"]) == trial.params["seed"]
+        assert (trial_rows[0]["alpha"] != "") == (trial.routine == "advisor")
+        # The run directory's own evaluation is what was recorded.
+        eval_csv = (out / "runs" / trial.dir_name / "eval.csv").read_text().splitlines()
+        assert [float(line.split(",")[2]) for line in eval_csv[1:]] == [m[1] for m in by_trial[trial.trial_id]]
+    records = load_records(out)
+    assert len(records) == 4 and len((out / "records.jsonl").read_text().splitlines()) == 4
+    assert all(r["config"]["torch_threads"] == 1 and r["config"]["total_steps"] == 4000 for r in records.values())
+    assert set(events_by_kind(out, "finish").values()) == {1}
+
+
+def test_rerun_runs_nothing_and_extending_draws_keeps_the_old_trials(local_sweep, tmp_path):
+    spec_path, out, _ = local_sweep
+    before = (out / "trials.csv").read_text()
+    again = run_sweep(spec_path, out, LocalExecutor(jobs=2), threads=1, echo=lambda s: None)
+    assert again.complete and again.ran == 0 and (out / "trials.csv").read_text() == before
+    # A copy of the sweep with one more draw trains only the two new trials.
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    bigger = write_spec(tmp_path / "bigger.toml", draws=3)
+    messages = []
+    result = run_sweep(bigger, copy, InProcess(), threads=1, echo=messages.append)
+    assert result.ran == 2 and result.done == 6
+    assert "differs from" in messages[0]
+    assert set(events_by_kind(copy, "finish").values()) == {1} and len(events_by_kind(copy, "finish")) == 6
+
+
+def test_status_of_a_finished_sweep_and_the_cli(local_sweep, capsys):
+    _, out, _ = local_sweep
+    assert {s.state for s in sweep_status(out)} == {"done"}
+    text = format_status(out)
+    assert "tiny: 4 trials: 4 done, 0 running, 0 failed, 0 to do" in text and "100.0%" in text
+    assert cli.main(["status", str(out)]) == 0
+    assert "4 done" in capsys.readouterr().out
+
+
+def test_status_shows_running_failed_and_to_do(tmp_path):
+    from coopnav_advisor.experiments.executors import _trial_lock
+
+    spec = write_spec(tmp_path / "spec.toml")
+    out = tmp_path / "out"
+    trials = load_spec(spec).trials()
+
+    class Scripted:  # records trial 0, fails trial 1, leaves the rest
+        jobs = 1
+
+        def describe(self):
+            return "a scripted executor"
+
+        def run(self, todo, runs_root, threads):
+            yield todo[0], run_trial(todo[0], runs_root, threads)
+            yield todo[1], ValueError("lr too large\nsecond line")
+
+    result = run_sweep(spec, out, Scripted(), threads=1, echo=lambda s: None)
+    assert result.done == 1 and list(result.failed.values()) == ["ValueError: lr too large"]
+    runs = out / "runs"
+    partial = runs / trials[2].dir_name
+    partial.mkdir(parents=True)
+    (partial / "config.json").write_text(json.dumps({"total_steps": 4000}))
+    (partial / "metrics.csv").write_text("step,wall_time\n2000,1.0\n")
+    with _trial_lock(runs / ".locks" / f"{trials[2].trial_id}.lock"):  # as a worker holds it
+        assert lock_holder(runs, trials[2].trial_id).endswith(str(os.getpid()))
+        states = {s.trial.trial_id: s for s in sweep_status(out)}
+        assert [states[t.trial_id].state for t in trials] == ["done", "failed", "running", "to do"]
+        assert (states[trials[2].trial_id].step, states[trials[2].trial_id].budget) == (2000, 4000)
+        text = format_status(out)
+    assert "1 done, 1 running, 1 failed, 1 to do" in text
+    assert f"running {trials[2].dir_name} [##########..........] 2,000/4,000 steps (pid {os.getpid()}" in text
+    assert f"failed  {trials[1].dir_name}: ValueError: lr too large" in text
+    assert "[" + "#" * 11 + "." * 19 + "]  37.5%" in text  # 1 done + half of one, of 4
+    assert lock_holder(runs, trials[2].trial_id) is None
+    # The next run tries the failed and unfinished trials again.
+    again = run_sweep(spec, out, InProcess(), threads=1, echo=lambda s: None)
+    assert again.complete and again.ran == 3
+    assert {s.state for s in sweep_status(out)} == {"done"}
+
+
+def test_one_driver_per_directory(tmp_path):
+    spec = write_spec(tmp_path / "spec.toml")
+    out = tmp_path / "out"
+    out.mkdir()
+    with _driver_lock(out):
+        with pytest.raises(SweepError, match="another advisor-sweep run is driving"):
+            run_sweep(spec, out, LocalExecutor(jobs=1), echo=lambda s: None)
+
+
+def test_a_record_cut_short_by_a_kill_is_dropped(tmp_path):
+    from coopnav_advisor.experiments.sweep import _append_jsonl
+
+    out = tmp_path
+    _append_jsonl(out / "records.jsonl", {"trial_id": "a"})
+    with open(out / "records.jsonl", "a") as f:
+        f.write('{"trial_id": "b", "cur')
+    assert set(load_records(out)) == {"a"}
+    assert set(load_records(out, repair=True)) == {"a"}
+    _append_jsonl(out / "records.jsonl", {"trial_id": "c"})
+    assert set(load_records(out)) == {"a", "c"}
+
+
+def _wait_for(condition, timeout, what):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if condition():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_driver_sigkilled_mid_sweep_then_rerun_finishes_every_trial_once(tmp_path):
+    spec = write_spec(tmp_path / "spec.toml", routines=("advisor", "bc"), draws=2, total_steps=8000,
+                      eval_every=4000)
+    out = tmp_path / "out"
+    driver = subprocess.Popen([sys.executable, "-m", "coopnav_advisor.experiments", "run", str(spec), "--out",
+                               str(out), "--jobs", "2", "--threads", "1"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        def recorded_one_and_running_more():
+            states = sweep_status(out) if (out / "plan.json").is_file() else []
+            return any(s.state == "done" for s in states) and any(s.state == "running" and s.step for s in states)
+
+        _wait_for(recorded_one_and_running_more, 180, "a recorded trial and a running one")
+    finally:
+        driver.send_signal(signal.SIGKILL)
+        driver.wait()
+    killed_at = time.time()
+    # Its pool workers die with it (PR_SET_PDEATHSIG): no trial stays locked by an orphan.
+    trials = load_spec(spec).trials()
+    _wait_for(lambda: all(lock_holder(out / "runs", t.trial_id) is None for t in trials), 30, "orphans to die")
+    first = load_records(out)
+    assert 1 <= len(first) < len(trials)
+
+    result = run_sweep(spec, out, InProcess(), threads=1, echo=lambda s: None)  # the same driver, rerun
+    assert result.complete and result.ran == len(trials) - len(first)
+    records_lines = (out / "records.jsonl").read_text().splitlines()
+    assert sorted(json.loads(line)["trial_id"] for line in records_lines) == sorted(t.trial_id for t in trials)
+    rows = read_trials_csv(out)
+    assert sorted(r["trial_id"] for r in rows) == sorted(t.trial_id for t in trials for _ in range(2))
+    finished = events_by_kind(out, "finish")
+    read_back = events_by_kind(out, "read")
+    for trial in trials:  # trained to the end exactly once: by the first driver or by the rerun
+        assert finished[trial.trial_id] + (trial.trial_id in read_back) >= 1
+        assert finished[trial.trial_id] == 1, trial.dir_name
+    starts = events_by_kind(out, "start")
+    assert all(starts[t] == 1 for t in first)  # recorded before the kill: never started again
+    assert any(starts[t.trial_id] == 2 for t in trials)  # the ones killed mid-run started again
+    from coopnav_advisor.experiments.executors import read_events
+
+    orphans = [e for e in read_events(out / "runs") if e["event"] == "finish" and e["time"] > killed_at
+               and e["pid"] not in {r["pid"] for r in read_events(out / "runs") if r["time"] > killed_at
+                                    and r["event"] == "start"}]
+    assert not orphans  # nothing of the first driver's kept going after it was killed
+
+
+def test_a_pool_worker_killed_mid_trial_is_retried_and_recorded_once(tmp_path):
+    spec = write_spec(tmp_path / "spec.toml", routines=("bc",), draws=2, total_steps=8000, eval_every=4000)
+    out = tmp_path / "out"
+    trials = load_spec(spec).trials()
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(run=run_sweep(
+        spec, out, LocalExecutor(jobs=2), threads=1, echo=lambda s: None)))
+    thread.start()
+    victim = trials[0]
+    _wait_for(lambda: lock_holder(out / "runs", victim.trial_id) is not None
+              and (out / "runs" / victim.dir_name / "metrics.csv").is_file(), 120, "the trial to start training")
+    pid = int(lock_holder(out / "runs", victim.trial_id).split()[-1])
+    assert pid != os.getpid()
+    os.kill(pid, signal.SIGKILL)  # a pool worker this test's sweep started
+    thread.join(300)
+    run = result["run"]
+    assert run.complete and not run.failed
+    assert events_by_kind(out, "start")[victim.trial_id] == 2
+    assert set(events_by_kind(out, "finish").values()) == {1}
+    assert sorted(r["trial_id"] for r in read_trials_csv(out)) == sorted(t.trial_id for t in trials for _ in range(2))
+
+
+def test_cli_dry_run_and_errors(tmp_path, capsys):
+    spec = write_spec(tmp_path / "spec.toml", draws=5)
+    assert cli.main(["run", str(spec), "--out", str(tmp_path / "out"), "--dry-run", "true"]) == 0
+    assert "tiny: 10 trials (1 task(s) x 2 routine(s) x 5 draws)" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "b"\ntask = "poisoned_doors"\nroutines = ["nope"]\n')
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["run", str(bad), "--out", str(tmp_path / "out")])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "routines: unknown routine 'nope'" in err
+    with pytest.raises(SystemExit):
+        cli.main(["status", str(tmp_path / "nothing")])
+    assert "holds no sweep" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["run", str(spec)])
+    assert "the following arguments are required: --out" in capsys.readouterr().err
