@@ -206,7 +206,8 @@ def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, thre
         if Path(spec_path).resolve() != (out / SPEC_COPY).resolve():
             atomic_write_bytes(out / SPEC_COPY, text.encode())
         atomic_write_json(out / PLAN, {"name": spec.name, "description": spec.description, "trainer": spec.trainer.name,
-                                       "runs": "runs", "trials": [t.to_json() for t in trials]})
+                                       "runs": "runs", "grid": [k for k in spec.grid if k != "method"],
+                                       "trials": [t.to_json() for t in trials]})
         records = load_records(out, repair=True)
         _read_jsonl(out / FAILURES, repair=True)
         todo = [t for t in trials if t.trial_id not in records]

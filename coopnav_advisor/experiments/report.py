@@ -1,0 +1,306 @@
+"""Reports of a sweep, read from its ``trials.csv`` (and ``plan.json``): ``advisor-sweep report DIR``.
+
+Random-search sweeps (the grid tasks) get the paper's statistics (appendix A.9):
+
+- ``table.md``: Table A.5's layout, routines as rows and tasks as columns. A cell is the expected
+  maximum, over m = 10 draws, of the final validation reward, estimated from all n draws of the
+  routine (``stats.expected_max``); the paper's value stands beside it and the best of each
+  column is bold. A cell with fewer than m draws says so instead of a number.
+- ``expected_max_vs_steps.png`` (Fig. 5): that expected max at every evaluation step, one line
+  per routine, with the 25th-75th percentile band of a 500-resample bootstrap.
+- ``expected_max_vs_budget.png``: the expected max of the final reward against m = 1 .. n.
+- ``aggregates.md``: across tasks, with rliable: the interquartile mean (IQM) of the final
+  rewards of the draws with a stratified-bootstrap 95% confidence interval, and the probability
+  that a draw of ADVISOR beats a draw of each other routine. These describe a routine under
+  random hyperparameters, not its best draw.
+
+CoopNav sweeps (a grid over methods, visibilities and seeds) get ``table.md`` (final return per
+visibility and method: mean and sample standard deviation over seeds, the paper's numbers at
+visibility 1.6) and ``coopnav_curves.png``, drawn by ``coopnav_advisor.plotting`` as
+``coopnav-plot`` draws it (mean ± sd over seeds, one panel per visibility, as Fig. A.6).
+
+Grid axes other than the seed (a Lighthouse view radius, say) split a task into one column per
+value.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coopnav_advisor.experiments.paper import COOPNAV_VIS_1_6, ROUTINE_LABELS, TABLE_A5, TABLE_A5_ORDER, TASK_TITLES
+from coopnav_advisor.experiments.stats import bootstrap_expected_max, expected_max, expected_max_curve
+from coopnav_advisor.experiments.sweep import TRIALS_CSV, SweepError, load_plan
+
+__all__ = ["report", "load_groups", "Group", "table_markdown", "aggregates_markdown"]
+
+
+@dataclass
+class Group:
+    """All trials of one routine in one column (a task, or a task at one grid point)."""
+
+    column: str  # "poisoned_doors", or "lighthouse view_radius=1"
+    task: str
+    routine: str
+    curves: dict[str, list[tuple[int, float]]] = field(default_factory=dict)  # trial id -> (step, reward)
+    draws: dict[str, Any] = field(default_factory=dict)  # trial id -> draw index (for a stable order)
+
+    @property
+    def n(self) -> int:
+        return len(self.curves)
+
+    def final_rewards(self) -> np.ndarray:
+        """The last evaluation's reward of every trial, in draw order."""
+        return np.array([self.curves[t][-1][1] for t in self._order()])
+
+    def _order(self) -> list[str]:
+        return sorted(self.curves, key=lambda t: (self.draws[t] if self.draws[t] != "" else -1, t))
+
+    def rewards_at_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """Steps every trial evaluated at, and the (trials x steps) rewards there."""
+        shared = sorted(set.intersection(*({s for s, _ in c} for c in self.curves.values())))
+        table = np.array([[dict(self.curves[t])[s] for s in shared] for t in self._order()])
+        return np.array(shared), table
+
+
+def _routine_order(routine: str) -> tuple[int, str]:
+    return (TABLE_A5_ORDER.index(routine) if routine in TABLE_A5_ORDER else len(TABLE_A5_ORDER), routine)
+
+
+#: One colour per routine, by family: RL grey, IL blues, IL -> RL greens, demonstrations purples,
+#: ADVISOR reds.
+COLORS = {"ppo": "#7f7f7f", "bc": "#1f77b4", "dagger": "#6baed6", "bc_tf1": "#08306b", "bc_ppo": "#17becf",
+          "bc_then_ppo": "#2ca02c", "dagger_then_ppo": "#98df8a", "bc_tf1_then_ppo": "#00441b",
+          "bc_demo": "#9467bd", "bc_demo_ppo": "#c5b0d5", "gail": "#e377c2", "advisor": "#d62728",
+          "bc_tf1_then_advisor": "#8c2d04", "dagger_then_advisor": "#ff7f0e", "advisor_demo_ppo": "#fcae91"}
+
+
+def _color(routine: str) -> Any:
+    return COLORS.get(routine, "black")
+
+
+def load_groups(out: str | Path) -> tuple[dict[str, Any], list[Group]]:
+    """The plan and the finished trials of the sweep in ``out``, grouped by (column, routine)."""
+    out = Path(out)
+    plan = load_plan(out)
+    path = out / TRIALS_CSV
+    if not path.is_file():
+        raise SweepError(f"{out} has no {TRIALS_CSV}; run the sweep first (advisor-sweep run SPEC --out {out})")
+    grid_keys = [k for k in plan.get("grid", []) if k != "seed"]
+    groups: dict[tuple[str, str], Group] = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            column = " ".join([row["task"], *(f"{k}={row[k]}" for k in grid_keys if k in row)])
+            group = groups.setdefault((column, row["routine"]), Group(column, row["task"], row["routine"]))
+            group.curves.setdefault(row["trial_id"], []).append((int(row["step"]), float(row["reward"])))
+            group.draws[row["trial_id"]] = int(row["draw"]) if row["draw"] != "" else ""
+    for group in groups.values():
+        for curve in group.curves.values():
+            curve.sort()
+    columns = list(dict.fromkeys(g.column for g in groups.values()))  # the spec's task order
+    ordered = sorted(groups.values(), key=lambda g: (columns.index(g.column), _routine_order(g.routine)))
+    if not ordered:
+        raise SweepError(f"{path} holds no finished trial yet")
+    return plan, ordered
+
+
+def _columns(groups: list[Group]) -> list[str]:
+    return list(dict.fromkeys(g.column for g in groups))
+
+
+def _title(column: str) -> str:
+    task, _, rest = column.partition(" ")
+    return (TASK_TITLES.get(task, task) + (f" {rest}" if rest else "")).strip()
+
+
+def table_markdown(groups: list[Group], m: int = 10) -> str:
+    """Table A.5's layout (see the module docstring)."""
+    columns = _columns(groups)
+    routines = sorted({g.routine for g in groups}, key=_routine_order)
+    cell: dict[tuple[str, str], Group] = {(g.column, g.routine): g for g in groups}
+    best = {}
+    for column in columns:
+        values = [expected_max(g.final_rewards(), m) for g in groups if g.column == column and g.n >= m]
+        best[column] = max(values) if values else None
+    header = ["routine"] + [part for c in columns for part in (f"{_title(c)} (ours)", "paper")]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for routine in routines:
+        parts = [ROUTINE_LABELS.get(routine, routine) + f" (`{routine}`)"]
+        for column in columns:
+            group = cell.get((column, routine))
+            if group is None:
+                parts.append("")
+            elif group.n < m:
+                parts.append(f"n={group.n} < {m}")
+            else:
+                value = expected_max(group.final_rewards(), m)
+                text = f"{value:.2f}"
+                parts.append((f"**{text}**" if math.isclose(value, best[column]) else text) + f" (n={group.n})")
+            paper = TABLE_A5.get(column.split(" ")[0], {}).get(routine)
+            parts.append("" if paper is None else f"{paper:g}")
+        lines.append("| " + " | ".join(parts) + " |")
+    return "\n".join(lines)
+
+
+def _panels(count: int, title_height: float = 4.0):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    cols = min(count, 3)
+    rows = math.ceil(count / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, title_height * rows), squeeze=False)
+    for ax in axes.flat[count:]:
+        ax.set_visible(False)
+    return plt, fig, list(axes.flat[:count])
+
+
+def plot_expected_max_vs_steps(groups: list[Group], path: Path, m: int = 10, reps: int = 500, seed: int = 0) -> Path:
+    columns = _columns(groups)
+    plt, fig, axes = _panels(len(columns))
+    for ax, column in zip(axes, columns):
+        for group in (g for g in groups if g.column == column and g.n >= m):
+            steps, table = group.rewards_at_steps()
+            values = [expected_max(table[:, j], m) for j in range(len(steps))]
+            bands = [bootstrap_expected_max(table[:, j], m, reps=reps, seed=seed + j) for j in range(len(steps))]
+            color = _color(group.routine)
+            ax.plot(steps, values, color=color, lw=1.8, label=f"{ROUTINE_LABELS.get(group.routine, group.routine)}"
+                    f" (n={group.n})")
+            ax.fill_between(steps, [b.low for b in bands], [b.high for b in bands], color=color, alpha=0.15, lw=0)
+        ax.set_title(_title(column))
+        ax.set_xlabel("training steps")
+        ax.set_ylabel(f"expected max validation reward, {m} draws")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+        else:
+            ax.text(0.5, 0.5, f"no routine has {m} finished draws yet", ha="center", transform=ax.transAxes)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_expected_max_vs_budget(groups: list[Group], path: Path, reps: int = 500, seed: int = 0) -> Path:
+    columns = _columns(groups)
+    plt, fig, axes = _panels(len(columns))
+    for ax, column in zip(axes, columns):
+        for group in (g for g in groups if g.column == column):
+            finals = group.final_rewards()
+            ms = np.arange(1, group.n + 1)
+            bands = [bootstrap_expected_max(finals, int(m), reps=reps, seed=seed + int(m)) for m in ms]
+            color = _color(group.routine)
+            ax.plot(ms, expected_max_curve(finals, ms), color=color, lw=1.8,
+                    label=f"{ROUTINE_LABELS.get(group.routine, group.routine)} (n={group.n})")
+            ax.fill_between(ms, [b.low for b in bands], [b.high for b in bands], color=color, alpha=0.15, lw=0)
+        ax.set_title(_title(column))
+        ax.set_xlabel("hyperparameter draws m")
+        ax.set_ylabel("expected max final validation reward")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> str:
+    """IQM with 95% stratified-bootstrap intervals, and P(ADVISOR > routine), with rliable."""
+    try:
+        from rliable import library as rly
+        from rliable import metrics
+    except ImportError as err:
+        raise ImportError("the aggregates need rliable: pip install -e '.[reports]'") from err
+    columns = _columns(groups)
+    scores = {}
+    for routine in sorted({g.routine for g in groups}, key=_routine_order):
+        per_column = [next((g for g in groups if g.column == c and g.routine == routine), None) for c in columns]
+        if any(g is None for g in per_column):
+            continue  # rliable needs every task for every routine
+        runs = min(g.n for g in per_column)  # the same number of draws on every task: the first ones
+        scores[routine] = np.stack([g.final_rewards()[:runs] for g in per_column], axis=1)
+    if not scores:
+        return "No routine has finished trials on every task of the sweep yet.\n"
+    iqm = lambda x: np.array([metrics.aggregate_iqm(x)])  # noqa: E731
+    with warnings.catch_warnings():  # arch (under rliable) deprecates the RandomState that rliable passes it
+        warnings.simplefilter("ignore", FutureWarning)
+        point, interval = rly.get_interval_estimates(scores, iqm, reps=reps, random_state=np.random.RandomState(seed))
+    lines = [f"Across {len(columns)} task column(s) ({', '.join(_title(c) for c in columns)}): the final validation "
+             "reward of every draw (random hyperparameters, not the best draw), aggregated with rliable, "
+             f"{reps} stratified-bootstrap resamples.", "",
+             "| routine | draws per task | IQM | 95% CI |", "|---|---|---|---|"]
+    for routine, matrix in scores.items():
+        lo, hi = interval[routine][:, 0]
+        lines.append(f"| {ROUTINE_LABELS.get(routine, routine)} (`{routine}`) | {matrix.shape[0]} | "
+                     f"{point[routine][0]:.3f} | [{lo:.3f}, {hi:.3f}] |")
+    if "advisor" in scores and len(scores) > 1:
+        pairs = {f"advisor,{r}": (scores["advisor"], scores[r]) for r in scores if r != "advisor"}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            p_point, p_interval = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
+                                                             random_state=np.random.RandomState(seed))
+        lines += ["", "Probability of improvement: P(a draw of ADVISOR scores higher than a draw of the routine), "
+                  "averaged over tasks (ties count half).", "",
+                  "| ADVISOR over | P(improvement) | 95% CI |", "|---|---|---|"]
+        for key in pairs:
+            lo, hi = np.asarray(p_interval[key]).ravel()[:2]
+            other = key.split(",")[1]
+            lines.append(f"| {ROUTINE_LABELS.get(other, other)} (`{other}`) | {float(p_point[key]):.3f} | "
+                         f"[{lo:.3f}, {hi:.3f}] |")
+    return "\n".join(lines) + "\n"
+
+
+def _coopnav_report(out: Path) -> list[Path]:
+    from coopnav_advisor import plotting
+
+    runs = []
+    by_trial: dict[str, list[dict]] = defaultdict(list)
+    with open(out / TRIALS_CSV, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        by_trial[row["trial_id"]].append(row)
+    for trial_rows in by_trial.values():
+        first = trial_rows[0]
+        runs.append(plotting.Run(out, first["routine"], float(first["visibility"]), int(first["seed"]),
+                                 np.array([int(r["step"]) for r in trial_rows]),
+                                 np.array([float(r["reward"]) for r in trial_rows])))
+    coop_groups = plotting.group_runs(runs)
+    figure = plotting.plot_groups(coop_groups, out / "coopnav_curves.png")
+    lines = ["| visibility | method | seeds | final return (mean ± sd) | paper (vis 1.6) |", "|---|---|---|---|---|"]
+    for g in coop_groups:
+        finals = np.array([r.returns[-1] for r in g.runs])
+        sd = finals.std(ddof=1) if len(finals) > 1 else 0.0
+        paper = COOPNAV_VIS_1_6.get(g.method) if g.visibility == 1.6 else None
+        vis = "inf" if math.isinf(g.visibility) else f"{g.visibility:g}"
+        lines.append(f"| {vis} | {g.method} | {len(finals)} | {finals.mean():.1f} ± {sd:.1f} | "
+                     f"{'' if paper is None else paper} |")
+    lines += ["", "± is the sample standard deviation over seeds (ddof = 1)."]
+    (out / "table.md").write_text("\n".join(lines) + "\n")
+    return [out / "table.md", figure]
+
+
+def report(out: str | Path, m: int = 10, reps: int = 500, seed: int = 0) -> list[Path]:
+    """Write the sweep's reports into ``out`` (see the module docstring); return their paths."""
+    out = Path(out)
+    plan, groups = load_groups(out)
+    if plan.get("trainer") == "coopnav":
+        return _coopnav_report(out)
+    table = table_markdown(groups, m)
+    note = (f"\n\nA cell: expected max over m = {m} random hyperparameter draws of the final validation reward, "
+            "estimated from all n draws (an unbiased U-statistic); paper: appendix Table A.5 (about 300k steps "
+            "on PoisonedDoors, 1M on MiniGrid). Bold: the best of the column.\n")
+    (out / "table.md").write_text(f"# {plan['name']}\n\n" + table + note)
+    written = [out / "table.md",
+               plot_expected_max_vs_steps(groups, out / "expected_max_vs_steps.png", m, reps, seed),
+               plot_expected_max_vs_budget(groups, out / "expected_max_vs_budget.png", reps, seed)]
+    (out / "aggregates.md").write_text(f"# {plan['name']}: aggregates across tasks\n\n"
+                                       + aggregates_markdown(groups, reps, seed))
+    return written + [out / "aggregates.md"]
