@@ -108,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return {"run": _run, "status": _status, "report": _report}[args.command](options)
-    except (SpecError, SweepError, ValueError, ImportError, FileNotFoundError) as err:
+    except (SpecError, SweepError, ValueError, ImportError, OSError) as err:
         parser.exit(2, f"advisor-sweep {args.command}: error: {err}\n")
     return 2  # unreachable
 

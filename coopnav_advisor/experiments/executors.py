@@ -229,9 +229,16 @@ class RayExecutor:
         if ray.is_initialized():
             return False
         if self.address:
-            ray.init(address=self.address, log_to_driver=False)
+            try:
+                ray.init(address=self.address, log_to_driver=False)
+            except (ray.exceptions.AuthenticationError, ConnectionError) as err:
+                raise ConnectionError(
+                    f"could not join the Ray cluster at {self.address}: {str(err).splitlines()[0][:300]} "
+                    "(a cluster with token authentication needs its token: RAY_AUTH_TOKEN_PATH=FILE, "
+                    "the output of `ray get-auth-token` on its head)") from None
         else:
-            ray.init(num_cpus=self.num_cpus, include_dashboard=False, log_to_driver=False,
+            # address="local": a new instance, never a cluster that `ray start` left on this machine
+            ray.init(address="local", num_cpus=self.num_cpus, include_dashboard=False, log_to_driver=False,
                      _node_ip_address="127.0.0.1")
         return True
 
