@@ -1,21 +1,13 @@
 #!/usr/bin/env bash
-# Issue 6's experiments: ppo, bc, dagger, bc_then_ppo and advisor on LC Once Switch and WC Corrupt,
-# 3 seeds x 1M steps, JOBS runs at a time (one torch thread each). Seed by seed, so that a cut-short
-# queue still leaves whole tables. A run with a summary.json is skipped; a killed run starts over.
+# Moved: issue 6's MiniGrid runs are now the sweep spec
+# coopnav_advisor/experiments/specs/minigrid_issue6.toml; this forwards there (a finished trial is
+# skipped, a killed one resumes or starts over):
 #
 #     OUT=runs/minigrid JOBS=2 scripts/reproduce_minigrid.sh
-#     python -m coopnav_advisor.ppo.minigrid_report --runs-dir runs/minigrid
+#     python -m coopnav_advisor.experiments.minigrid_report --runs-dir runs/minigrid/runs
 set -euo pipefail
 OUT=${OUT:-runs/minigrid}
 JOBS=${JOBS:-2}
-mkdir -p "$OUT"
-for seed in 0 1 2; do
-  for task in lc_once_switch wc_corrupt; do
-    for method in advisor ppo bc dagger bc_then_ppo; do
-      [ -f "$OUT/$task-$method-s$seed/summary.json" ] || echo "$task $method $seed"
-    done
-  done
-done | OUT="$OUT" xargs -P "$JOBS" -L 1 sh -c '
-  advisor-grid-train --task "$0" --method "$1" --seed "$2" --total-steps 1000000 \
-    --eval-every 500000 --eval-episodes 100 --out-dir "$OUT" --progress false \
-    > "$OUT/$0-$1-s$2.log" 2>&1 && echo "done $0 $1 $2" || echo "FAILED $0 $1 $2 (see $OUT/$0-$1-s$2.log)"'
+SPEC=$(python -c 'import coopnav_advisor.experiments as e, pathlib; print(pathlib.Path(e.__file__).parent / "specs" / "minigrid_issue6.toml")')
+echo "note: scripts/reproduce_minigrid.sh is now: advisor-sweep run $SPEC --out $OUT --jobs $JOBS" >&2
+exec advisor-sweep run "$SPEC" --out "$OUT" --jobs "$JOBS"

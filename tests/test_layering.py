@@ -37,6 +37,11 @@ LEARNING = ("torch", "coopnav_advisor.maddpg", "coopnav_advisor.ppo", "coopnav_a
     ("actors.py", ("coopnav_advisor.maddpg", "coopnav_advisor.ppo")),
     ("evaluation.py", ("coopnav_advisor.maddpg", "coopnav_advisor.ppo")),
     ("teachers", ("coopnav_advisor.maddpg", "coopnav_advisor.ppo")),
+    # experiments/ sits on top: nothing below it reaches up into it
+    *((sub, ("coopnav_advisor.experiments",)) for sub in (
+        "envs", "grid", "maddpg", "ppo", "critics", "teachers", "actors.py", "evaluation.py", "checkpoint.py",
+        "losses.py", "config_cli.py", "plotting.py", "cli.py")),
+    ("config_cli.py", ("coopnav_advisor", "torch")),
 ])
 def test_imports_flow_one_way(sub, forbidden):
     for path in modules(sub):

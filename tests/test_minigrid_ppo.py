@@ -11,7 +11,7 @@ import torch
 from coopnav_advisor.grid import CROSSING_TASKS
 from coopnav_advisor.grid.crossing import LIGHTS_OUT, OBS_VOCAB, BatchedCrossing
 from coopnav_advisor.ppo import TrainConfig, load_checkpoint, train
-from coopnav_advisor.ppo import minigrid_report
+from coopnav_advisor.experiments import minigrid_report
 from coopnav_advisor.ppo.cli import config_from_args, main
 from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
 from coopnav_advisor.ppo.models import build_model

@@ -337,6 +337,8 @@ def check_spec(spec_path: str | Path) -> str:
     """One line saying what the spec would run (or raise ``SpecError``)."""
     spec = load_spec(spec_path)
     trials = spec.trials()
+    points = len(trials) // (len(spec.tasks) * len(spec.routines) * (spec.draws or 1))
     return (f"{spec.name}: {len(trials)} trials ({len(spec.tasks)} task(s) x {len(spec.routines)} routine(s)"
-            + (f" x {spec.draws} draws" if spec.draws else "") + ")")
+            + (f" x {points} grid points" if points > 1 else "") + (f" x {spec.draws} draws" if spec.draws else "")
+            + ")")
 

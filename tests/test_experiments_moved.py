@@ -1,0 +1,79 @@
+"""The old suite commands moved into experiments/: the new modules work, the old paths say where
+they went (ppo/ never imports experiments/) or forward there (scripts/), and the shipped specs parse."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from coopnav_advisor.experiments import grid_suite
+from coopnav_advisor.experiments.spec import load_spec
+from coopnav_advisor.ppo.routines import METHODS
+
+ROOT = Path(__file__).resolve().parents[1]
+SPECS = ROOT / "coopnav_advisor" / "experiments" / "specs"
+
+
+def run(*args, **kwargs):
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=300, cwd=ROOT, **kwargs)
+
+
+@pytest.mark.parametrize("old, new", [("coopnav_advisor.ppo.sweep", "coopnav_advisor.experiments.grid_suite"),
+                                      ("coopnav_advisor.ppo.minigrid_report",
+                                       "coopnav_advisor.experiments.minigrid_report")])
+def test_old_ppo_modules_say_where_they_moved(old, new):
+    result = run("-m", old, "report", "poisoned_doors")
+    assert result.returncode == 2
+    assert f"has moved; run: python -m {new} report poisoned_doors" in result.stderr
+    module = __import__(old, fromlist=["x"])
+    with pytest.raises(AttributeError, match=f"has moved to {new}.report"):
+        module.report
+
+
+def test_grid_suite_runs_and_reports_from_its_new_home(tmp_path):
+    grid_suite.run_suite("poisoned_doors", ["bc", "advisor"], [0], out_dir=str(tmp_path / "runs"),
+                         results_dir=str(tmp_path / "results"), total_steps=2000,
+                         extra={"eval_every": 1000, "eval_episodes": 10})
+    table = grid_suite.report("poisoned_doors", str(tmp_path / "results"))
+    assert "| bc | 1 |" in table and "| advisor | 1 |" in table
+    assert (tmp_path / "results" / "poisoned_doors" / "learning_curves.png").is_file()
+
+
+def test_coopnav_report_script_forwards_and_reads_the_committed_results():
+    for command in (["scripts/coopnav_report.py"], ["-m", "coopnav_advisor.experiments.coopnav_report"]):
+        result = run(*command, "results/coopnav_vis1.6")
+        assert result.returncode == 0, result.stderr
+        assert "| advisor | 1.6 | 0.01 | 4 | -396.3 ± 1.4 |" in result.stdout and "-403.5" in result.stdout
+    assert "is now python -m coopnav_advisor.experiments.coopnav_report" in run("scripts/coopnav_report.py",
+                                                                               "results/coopnav_vis1.6").stderr
+
+
+def test_reproduce_coopnav_script_forwards(tmp_path):
+    result = run("scripts/reproduce_coopnav.py", "--runs", str(tmp_path / "runs"), "--collect", str(tmp_path / "c"))
+    assert result.returncode == 0 and f"collected into {tmp_path / 'c'}" in result.stdout
+    assert "is now python -m coopnav_advisor.experiments.coopnav_suite" in result.stderr
+
+
+def test_reproduce_minigrid_script_forwards_to_its_spec(tmp_path):
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    (fake / "advisor-sweep").write_text("#!/bin/sh\necho \"advisor-sweep $*\"\n")
+    (fake / "advisor-sweep").chmod(0o755)
+    env = {**os.environ, "PATH": f"{fake}:{Path(sys.executable).parent}:{os.environ['PATH']}", "OUT": "o", "JOBS": "3"}
+    result = subprocess.run(["bash", "scripts/reproduce_minigrid.sh"], capture_output=True, text=True, cwd=ROOT, env=env)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == f"advisor-sweep run {SPECS / 'minigrid_issue6.toml'} --out o --jobs 3"
+
+
+def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
+    counts = {}
+    for path in sorted(SPECS.glob("*.toml")):
+        counts[path.stem] = len(load_spec(path).trials())
+    assert counts["minigrid_issue6"] == 2 * 5 * 3 and counts["coopnav_vis1.6"] == 4 * 4
+    spec = load_spec(SPECS / "poisoned_doors_table_a5.toml")
+    assert spec.routines == METHODS and spec.draws == 50 and spec.fixed["total_steps"] == 300_000
+    advisor = [t for t in spec.trials() if t.routine == "advisor"]
+    assert advisor[0].params["lr"] == pytest.approx(0.003487802515319415) and advisor[0].params["alpha"] == 16.0
+    assert counts["table_a5_minigrid"] == 8 * len(METHODS) * 50
