@@ -5,7 +5,7 @@ import textwrap
 from collections import Counter
 from pathlib import Path
 
-from coopnav_advisor.experiments.executors import read_events
+from coopnav_advisor.experiments.executors import read_events, run_trial
 
 
 def write_spec(path: Path, *, routines=("advisor", "bc"), draws=2, total_steps=4000, eval_every=2000,
@@ -41,3 +41,19 @@ def metrics_by_trial(rows: list[dict]) -> dict:
         table.setdefault(r["trial_id"], []).append(
             (int(r["step"]), float(r["reward"]), float(r["mean_episode_length"]), float(r["success_rate"])))
     return table
+
+
+class InProcess:
+    """An executor running trials one after another in the test's own process (no pool to start)."""
+
+    jobs = 1
+
+    def describe(self):
+        return "this process"
+
+    def run(self, todo, runs_root, threads):
+        for trial in todo:
+            try:
+                yield trial, run_trial(trial, runs_root, threads)
+            except Exception as err:
+                yield trial, err

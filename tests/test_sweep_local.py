@@ -17,23 +17,7 @@ from coopnav_advisor.experiments.spec import load_spec
 from coopnav_advisor.experiments.sweep import (
     SweepError, _driver_lock, format_status, load_records, run_sweep, sweep_status,
 )
-from sweep_helpers import events_by_kind, metrics_by_trial, read_trials_csv, write_spec
-
-
-class InProcess:
-    """Runs trials one after another in the test's own process (no pool to start)."""
-
-    jobs = 1
-
-    def describe(self):
-        return "this process"
-
-    def run(self, todo, runs_root, threads):
-        for trial in todo:
-            try:
-                yield trial, run_trial(trial, runs_root, threads)
-            except Exception as err:
-                yield trial, err
+from sweep_helpers import InProcess, events_by_kind, metrics_by_trial, read_trials_csv, write_spec
 
 
 def test_every_trial_recorded_once_with_its_curve(local_sweep):

@@ -15,7 +15,7 @@ from coopnav_advisor.experiments.paper import TABLE_A5
 from coopnav_advisor.experiments.report import load_groups, report
 from coopnav_advisor.experiments.spec import Trial
 from coopnav_advisor.experiments.sweep import run_sweep
-from sweep_helpers import read_trials_csv
+from sweep_helpers import InProcess, read_trials_csv
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -114,19 +114,6 @@ def test_report_errors(tmp_path):
     (tmp_path / "plan.json").write_text(json.dumps({"name": "x", "trainer": "grid", "trials": []}))
     with pytest.raises(SweepError, match="has no trials.csv"):
         report(tmp_path)
-
-
-class InProcess:
-    jobs = 1
-
-    def describe(self):
-        return "this process"
-
-    def run(self, todo, runs_root, threads):
-        from coopnav_advisor.experiments.executors import run_trial
-
-        for trial in todo:
-            yield trial, run_trial(trial, runs_root, threads)
 
 
 def test_a_tiny_coopnav_grid_sweep_and_its_report(tmp_path):
