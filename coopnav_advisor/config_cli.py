@@ -18,7 +18,7 @@ Rules, the same for every field:
   gives None), ``Literal[...]`` (its values become the choices).
 - Help comes from, in order: ``metadata["help"]``, a string literal right below the field (an
   attribute docstring), a trailing ``# comment`` on the field's line, or a ``name: text`` line
-  of the class docstring. The default is appended.
+  of the class docstring. The default is appended (unless the help already speaks of it).
 - Flags that are not given keep the dataclass's default (``from_args`` sees only given flags).
 - ``metadata={"cli": {...}}`` passes extra ``argparse`` keyword arguments (``nargs``, ``const``,
   ``choices``, ``metavar``) for the rare field that needs them.
@@ -144,7 +144,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, exclu
             kwargs["choices"] = list(choices[f.name])
         default = _default_of(f)
         help_text = docs.get(f.name, "")
-        if default is not dataclasses.MISSING:
+        if default is not dataclasses.MISSING and "default" not in help_text:
             help_text = f"{help_text} (default: {_show(default)})".strip()
         kwargs["help"] = help_text.replace("%", "%%")
         kwargs.update(f.metadata.get("cli", {}))

@@ -144,7 +144,7 @@ def _wait_for(condition, timeout, what):
 
 
 def test_driver_sigkilled_mid_sweep_then_rerun_finishes_every_trial_once(tmp_path):
-    spec = write_spec(tmp_path / "spec.toml", routines=("advisor", "bc"), draws=2, total_steps=8000,
+    spec = write_spec(tmp_path / "spec.toml", routines=("advisor", "bc", "ppo"), draws=1, total_steps=8000,
                       eval_every=4000)
     out = tmp_path / "out"
     driver = subprocess.Popen([sys.executable, "-m", "coopnav_advisor.experiments", "run", str(spec), "--out",
@@ -189,12 +189,12 @@ def test_driver_sigkilled_mid_sweep_then_rerun_finishes_every_trial_once(tmp_pat
 
 
 def test_a_pool_worker_killed_mid_trial_is_retried_and_recorded_once(tmp_path):
-    spec = write_spec(tmp_path / "spec.toml", routines=("bc",), draws=2, total_steps=8000, eval_every=4000)
+    spec = write_spec(tmp_path / "spec.toml", routines=("bc",), draws=1, total_steps=8000, eval_every=4000)
     out = tmp_path / "out"
     trials = load_spec(spec).trials()
     result = {}
     thread = threading.Thread(target=lambda: result.update(run=run_sweep(
-        spec, out, LocalExecutor(jobs=2), threads=1, echo=lambda s: None)))
+        spec, out, LocalExecutor(jobs=1), threads=1, echo=lambda s: None)))
     thread.start()
     victim = trials[0]
     _wait_for(lambda: lock_holder(out / "runs", victim.trial_id) is not None

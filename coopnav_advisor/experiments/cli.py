@@ -56,7 +56,7 @@ COMMANDS = {"run": RunOptions, "status": StatusOptions, "report": ReportOptions}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="advisor-sweep", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="advisor-sweep", description=__doc__.split("\n\n")[0].replace("``", ""))
     sub = parser.add_subparsers(dest="command", required=True)
     for name, cls in COMMANDS.items():
         config_cli.add_dataclass_arguments(sub.add_parser(name, help=cls.__doc__, description=cls.__doc__), cls)
