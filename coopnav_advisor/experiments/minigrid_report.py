@@ -28,6 +28,7 @@ from coopnav_advisor.experiments.grid_suite import SMALL_FILES
 from coopnav_advisor.experiments.paper import TABLE_A5
 
 #: Paper, Table A.5 (expected max validation reward over 10 random hyperparameter draws, ~1M steps).
+#: (Printed with :g, so 0.0 reads 0 as the paper prints it.)
 PAPER_TABLE_A5 = {task: dict(TABLE_A5[task]) for task in TABLE_A5 if task != "poisoned_doors"}
 METHOD_ORDER = ("advisor", "ppo", "bc", "dagger", "bc_then_ppo")
 
@@ -132,7 +133,8 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
     for task, method in keys:
         g = groups[(task, method)]
         rets = np.array([r["mean_return"] for r in g])
-        paper = PAPER_TABLE_A5.get(task, {}).get(method, "")
+        paper = PAPER_TABLE_A5.get(task, {}).get(method)
+        paper = "" if paper is None else f"{paper:g}"
         steps = ", ".join(f"{r['steps']:,}" + (" (stopped)" if r.get("stopped") else "") for r in g)
         final = "not evaluated (stopped)" if np.isnan(rets).all() else f"{np.nanmean(rets):.3f} ± {np.nanstd(rets):.3f}"
         at = sorted({r["eval_step"] for r in g if "eval_step" in r})
@@ -165,7 +167,7 @@ def report(runs_dir: str = "runs/minigrid", results_dir: str = "results/minigrid
             finals = np.array([r["mean_return"] for r in groups[(t, method)]])
             final = "stopped" if np.isnan(finals).all() else f"final eval {np.nanmean(finals):.2f}"
             label = f"{method} ({len(curves)} seed{'s' * (len(curves) > 1)}; {final}"
-            label += f"; paper {paper})" if paper is not None else ")"
+            label += f"; paper {paper:g})" if paper is not None else ")"
             ax.plot(grid, mean, color=colour, label=label)
             if len(curves) > 1:
                 ax.fill_between(grid, low, high, color=colour, alpha=0.18, linewidth=0)
