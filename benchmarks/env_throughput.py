@@ -1,10 +1,11 @@
-"""CoopNav environment speed, side by side with mpe2's simple_spread_v3, in one process.
+"""CoopNav environment speed, side by side with mpe2's simple_spread, in one process.
 
 Random actions (drawn up front, the same way for every row, so the rows time the environments
 and not the random generator); episodes of 25 steps, reset included in the timing. Prints
 environment-steps per second, median over ``--repeats`` runs, for:
 
-- mpe2 ``simple_spread_v3.parallel_env(continuous_actions=True)`` (the anchor),
+- mpe2 ``simple_spread_v4.parallel_env(continuous_actions=True)`` (the anchor; v3 with an older
+  mpe2),
 - ``coopnav_v0.parallel_env(visibility=1.6)`` (the PettingZoo view),
 - ``BatchedCoopNav(num_envs=B, visibility=1.6)`` for B = 1, 64, 1024, where one batch step
   is B environment-steps.
@@ -73,14 +74,15 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=0.5, help="approximate length of one run")
     args = parser.parse_args()
 
-    from mpe2 import simple_spread_v3
+    from _mpe2_anchor import simple_spread
 
     from coopnav_advisor.envs import coopnav_v0
 
+    spread_name, spread = simple_spread()
     seconds = args.seconds
     rows: list[tuple[str, Callable[[], float]]] = [
-        ("mpe2 simple_spread_v3.parallel_env", lambda: parallel_rate(
-            lambda: simple_spread_v3.parallel_env(N=N, continuous_actions=True), seconds)),
+        (f"mpe2 {spread_name}.parallel_env", lambda: parallel_rate(
+            lambda: spread.parallel_env(N=N, continuous_actions=True), seconds)),
         ("coopnav_v0.parallel_env", lambda: parallel_rate(
             lambda: coopnav_v0.parallel_env(N=N, visibility=VISIBILITY), seconds)),
     ]

@@ -33,11 +33,11 @@ def median_seconds(fn, repeats: int, warmup: int = 3) -> float:
 
 def collection_paper_style(steps: int = 2000) -> float:
     """Env-steps per second: one mpe2 env, one actor forward per step (the paper code's loop)."""
-    from mpe2 import simple_spread_v3
+    from _mpe2_anchor import simple_spread
 
     from coopnav_advisor.actors import Actor, gumbel_softmax_sample
 
-    env = simple_spread_v3.parallel_env(continuous_actions=True)
+    env = simple_spread()[1].parallel_env(continuous_actions=True)
     actor = Actor(14)
     obs, _ = env.reset(seed=0)
     start = time.perf_counter()

@@ -58,6 +58,11 @@ def test_spaces_and_infos(N: int, flags: bool) -> None:
         assert teacher.shape == (4 * N + 2,) and teacher.dtype == np.float32
         # the student's own velocity and position are never hidden
         np.testing.assert_array_equal(obs[agent][:4], teacher[:4])
+        # reset's infos have step()'s keys and types, with zero statistics
+        assert infos[agent] == {"teacher_obs": teacher, "collisions": 0, "landmark_distance": 0.0,
+                                "covered": 0}
+        assert isinstance(infos[agent]["landmark_distance"], float)
+    reset_keys = {agent: set(info) for agent, info in infos.items()}
     assert env.state().shape == env.state_space.shape == (N * (4 * N + 2),)
     rng = np.random.default_rng(0)
     steps = 0
@@ -69,7 +74,7 @@ def test_spaces_and_infos(N: int, flags: bool) -> None:
         assert all(trunc.values()) == (steps == 25)
         for agent in obs:
             info = infos[agent]
-            assert set(info) >= {"teacher_obs", "collisions", "landmark_distance", "covered"}
+            assert set(info) == reset_keys[agent] == {"teacher_obs", "collisions", "landmark_distance", "covered"}
             assert isinstance(info["collisions"], int) and 0 <= info["collisions"] < N
             assert isinstance(info["covered"], int) and 0 <= info["covered"] <= N
             assert info["landmark_distance"] > 0
@@ -120,7 +125,8 @@ def test_paper_reward_is_shared_and_counts_self_collisions() -> None:
 
 
 def test_registry_make() -> None:
-    pettingzoo = pytest.importorskip("pettingzoo")
+    import pettingzoo
+
     if not hasattr(pettingzoo, "make"):
         pytest.skip("this PettingZoo has no registry")
     import coopnav_advisor.envs  # noqa: F401  (registers on import)
@@ -137,7 +143,7 @@ def test_registry_make() -> None:
 
 def test_supersuit_vec_env_road() -> None:
     """PettingZoo -> SuperSuit markov vector env -> concatenated gymnasium vector env."""
-    ss = pytest.importorskip("supersuit")
+    import supersuit as ss
     env = coopnav_v0.parallel_env(visibility=1.6)
     vec = ss.pettingzoo_env_to_vec_env_v1(env)
     vec = ss.concat_vec_envs_v1(vec, 2, num_cpus=0, base_class="gymnasium")
@@ -152,3 +158,31 @@ def test_supersuit_vec_env_road() -> None:
         assert trunc.all() == (t == 25) and trunc.any() == (t == 25)  # auto-reset after 25
         assert len(infos) == 6 and "teacher_obs" in infos[0]
     vec.close()
+
+
+def test_torchrl_pettingzoo_wrapper() -> None:
+    """TorchRL's PettingZooWrapper (what BenchMARL builds on) takes the env: specs check, rollout runs.
+
+    The wrapper sizes its info spec from reset(): this is what needs reset's infos to hold the
+    same keys as step's.
+    """
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="PettingZoo in TorchRL is tested")
+        env = PettingZooWrapper(env=coopnav_v0.parallel_env(visibility=1.6), use_mask=False)
+    check_env_specs(env)
+    rollout = env.rollout(30, break_when_any_done=False)  # past one episode: auto-reset works
+    assert rollout.batch_size == (30,)
+    group = env.group_map
+    assert list(group) == ["agent"] and group["agent"] == ["agent_0", "agent_1", "agent_2"]
+    observation = rollout.get(("agent", "observation"))
+    assert observation.shape == (30, 3, 14)
+    info = rollout.get(("next", "agent", "info"))
+    assert set(info.keys()) == {"teacher_obs", "collisions", "landmark_distance", "covered"}
+    assert info.get("teacher_obs").shape == (30, 3, 14)
+    reward = rollout.get(("next", "agent", "reward"))
+    assert reward.shape == (30, 3, 1) and (reward < 0).all()  # the paper's reward: always < 0
+    truncated = rollout.get(("next", "truncated")).reshape(-1)
+    assert truncated.nonzero().reshape(-1).tolist() == [24]

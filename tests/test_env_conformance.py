@@ -1,14 +1,22 @@
 """CoopNav is exactly right: mpe2 conformance, the original MPE order, and batched == single.
 
-- ``physics="mpe2", reward="mpe2"``, full visibility: step for step equal to
-  ``mpe2.simple_spread_v3`` (our 14 numbers against the first 14 of its 18).
+- ``physics="mpe2", reward="mpe2"``, full visibility: step for step equal to mpe2's
+  ``simple_spread_v4`` (and ``simple_spread_v3`` where an older mpe2 provides it): our 14 numbers
+  against the first 14 of its 18.
+- the same at visibility 0.8 and 1.6 against mpe2's radius-limited observations
+  (``radius=r, knn_mode="masked"``). mpe2's radius is inclusive (``<=``), ours strict (``<``, the
+  paper's rule), so the test checks that no entity lies within 1e-6 of the radius.
 - ``physics="mpe"``: equal to an independent per-agent implementation of the original MPE
   (velocity first, then position; shared "paper" reward counting self-collisions), written here.
 - ``BatchedCoopNav`` with B environments: environment by environment what single ones give.
+
+mpe2 is a test dependency: if it is missing this module fails to import, which fails the suite.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import math
 
 import numpy as np
@@ -16,9 +24,29 @@ import pytest
 
 from coopnav_advisor.envs import BatchedCoopNav, coopnav_v0
 
-mpe2_spread = pytest.importorskip("mpe2.simple_spread_v3")
+# mpe2 1.2 ships simple_spread_v4 only, older mpe2 simple_spread_v3 only; test whichever exists.
+# find_spec raises ModuleNotFoundError when mpe2 itself is missing: the suite fails, never skips.
+SPREAD_VERSIONS = [v for v in ("simple_spread_v4", "simple_spread_v3")
+                   if importlib.util.find_spec(f"mpe2.{v}") is not None]
+assert SPREAD_VERSIONS, "mpe2 provides neither simple_spread_v4 nor simple_spread_v3"
 
 TOL = 1e-5
+BOUNDARY_MARGIN = 1e-6  # entities closer than this to the radius would make the two rules differ
+
+
+def spread_module(version: str):
+    return importlib.import_module(f"mpe2.{version}")
+
+
+def radius_spread_module():
+    """mpe2's simple_spread_v4, which has radius-limited observations (mpe2 >= 1.2)."""
+    try:
+        from mpe2 import simple_spread_v4
+    except ImportError as err:
+        raise AssertionError(
+            "radius-limited observations need mpe2 >= 1.2 (simple_spread_v4); the test extra pins it"
+        ) from err
+    return simple_spread_v4
 
 
 def chasing_actions(obs: np.ndarray, rng: np.random.Generator, noise: float = 0.2) -> np.ndarray:
@@ -50,51 +78,112 @@ def episode_actions(kind: str, obs: np.ndarray, rng: np.random.Generator) -> np.
     return chasing_actions(obs, rng)
 
 
-# ---------------------------------------------------------------------------------- mpe2
-@pytest.mark.parametrize("N", [3, 4])
-@pytest.mark.parametrize("local_ratio", [0.5, 0.0, 1.0])
-def test_matches_mpe2_simple_spread(N: int, local_ratio: float) -> None:
-    """Same seed, same actions: same observations and rewards as mpe2, whole episodes."""
-    ours = coopnav_v0.parallel_env(N=N, physics="mpe2", reward="mpe2", local_ratio=local_ratio)
-    ref = mpe2_spread.parallel_env(N=N, local_ratio=local_ratio, continuous_actions=True)
+def entity_distances(teacher_obs: np.ndarray) -> np.ndarray:
+    """(N, 2N-1) distances from each agent to every landmark and other agent (full observation)."""
+    relative = teacher_obs[:, 4:].astype(np.float64).reshape(len(teacher_obs), -1, 2)
+    return np.sqrt((relative**2).sum(axis=-1))
+
+
+def compare_episodes(ours, ref, seeds, visibility: float = math.inf) -> dict[str, int]:
+    """Run both envs on the same seeds and actions; assert equal observations, rewards and ends.
+
+    Returns counts over all steps (steps, collision steps, visible and hidden entities) so that
+    callers can check that the episodes exercised what they test.
+    """
     obs_len = ours.observation_space("agent_0").shape[0]
-    assert obs_len == 4 * N + 2
-    collision_steps = 0
-    steps = 0
-    seeds = range(20) if (N, local_ratio) == (3, 0.5) else range(4)
-    for seed in seeds:
-        rng = np.random.default_rng(1000 + seed)
-        kind = "random" if seed % 2 == 0 else "chasing"
-        # Every second episode continues the generator without a seed, as mpe2 does.
-        reset_seed = seed if seed % 4 != 3 else None
-        o_ours, info_ours = ours.reset(seed=reset_seed)
-        o_ref, _ = ref.reset(seed=reset_seed)
+    counts = {"steps": 0, "collision_steps": 0, "visible": 0, "hidden": 0}
+
+    def check_observations(o_ours, o_ref, info_ours):
         for agent in ours.possible_agents:
             np.testing.assert_allclose(o_ours[agent], o_ref[agent][:obs_len], atol=TOL)
             np.testing.assert_allclose(o_ref[agent][obs_len:], 0.0)  # mpe2's comm slots
+        if math.isfinite(visibility):
+            dist = entity_distances(np.stack([info_ours[a]["teacher_obs"] for a in ours.possible_agents]))
+            assert np.abs(dist - visibility).min() > BOUNDARY_MARGIN, "an entity sits on the radius"
+            counts["visible"] += int((dist < visibility).sum())
+            counts["hidden"] += int((dist >= visibility).sum())
+
+    for seed in seeds:
+        rng = np.random.default_rng(1000 + seed)
+        kind = "random" if seed % 2 == 0 else "chasing"
+        # Every fourth episode continues the generator without a seed, as mpe2 does.
+        reset_seed = seed if seed % 4 != 3 else None
+        o_ours, info_ours = ours.reset(seed=reset_seed)
+        o_ref, _ = ref.reset(seed=reset_seed)
+        check_observations(o_ours, o_ref, info_ours)
         while ours.agents:
             stacked = np.stack([info_ours[a]["teacher_obs"] for a in ours.agents])
             act = episode_actions(kind, stacked, rng)
             actions = {a: act[i] for i, a in enumerate(ours.agents)}
             o_ours, r_ours, term_ours, trunc_ours, info_ours = ours.step(actions)
             o_ref, r_ref, term_ref, trunc_ref, _ = ref.step({a: v.copy() for a, v in actions.items()})
-            steps += 1
+            counts["steps"] += 1
             assert set(o_ours) == set(o_ref)
+            check_observations(o_ours, o_ref, info_ours)
             for agent in o_ours:
-                np.testing.assert_allclose(o_ours[agent], o_ref[agent][:obs_len], atol=TOL)
                 assert r_ours[agent] == pytest.approx(r_ref[agent], abs=TOL)
                 assert term_ours[agent] == term_ref[agent]
                 assert trunc_ours[agent] == trunc_ref[agent]
-            collision_steps += any(info_ours[a]["collisions"] > 0 for a in info_ours)
+            counts["collision_steps"] += any(info_ours[a]["collisions"] > 0 for a in info_ours)
         assert ours.agents == [] and ref.agents == []
-    assert steps == 25 * len(seeds)
-    assert collision_steps > 0, "the episodes must include collisions"
+    assert counts["steps"] == 25 * len(seeds)
+    assert counts["collision_steps"] > 0, "the episodes must include collisions"
+    return counts
 
 
-def test_state_matches_mpe2_layout() -> None:
+# ---------------------------------------------------------------------------------- mpe2
+@pytest.mark.parametrize("version", SPREAD_VERSIONS)
+@pytest.mark.parametrize("N", [3, 4])
+@pytest.mark.parametrize("local_ratio", [0.5, 0.0, 1.0])
+def test_matches_mpe2_simple_spread(version: str, N: int, local_ratio: float) -> None:
+    """Same seed, same actions: same observations and rewards as mpe2, whole episodes."""
+    ours = coopnav_v0.parallel_env(N=N, physics="mpe2", reward="mpe2", local_ratio=local_ratio)
+    ref = spread_module(version).parallel_env(N=N, local_ratio=local_ratio, continuous_actions=True)
+    assert ours.observation_space("agent_0").shape[0] == 4 * N + 2
+    seeds = range(20) if (N, local_ratio) == (3, 0.5) else range(4)
+    compare_episodes(ours, ref, seeds)
+
+
+@pytest.mark.parametrize("visibility", [0.8, 1.6])
+@pytest.mark.parametrize("N", [3, 4])
+def test_matches_mpe2_radius_limited_observations(visibility: float, N: int) -> None:
+    """At a finite visibility: mpe2's ``radius`` with ``knn_mode="masked"``, away from the radius."""
+    ours = coopnav_v0.parallel_env(N=N, visibility=visibility, physics="mpe2", reward="mpe2")
+    ref = radius_spread_module().parallel_env(N=N, continuous_actions=True, radius=visibility,
+                                              knn_mode="masked")
+    counts = compare_episodes(ours, ref, range(12), visibility)
+    # both visible and hidden entities occur, so the masks are really compared
+    assert counts["visible"] > 100 and counts["hidden"] > 100, counts
+
+
+def test_radius_rules_differ_only_at_the_boundary() -> None:
+    """An entity at exactly the radius: mpe2 shows it (``<=``), this env hides it (``<``)."""
+    radius = 0.5
+    ours = coopnav_v0.parallel_env(visibility=radius, physics="mpe2", reward="mpe2")
+    ref = radius_spread_module().parallel_env(continuous_actions=True, radius=radius, knn_mode="masked")
+    ours.reset(seed=0)
+    ref.reset(seed=0)
+    # agent 0 at the origin, landmark 0 exactly 0.5 away along x (exact in binary), the rest far
+    layout = {"agents": [(0.0, 0.0), (5.0, 5.0), (-5.0, 5.0)],
+              "landmarks": [(0.5, 0.0), (5.0, -5.0), (-5.0, -5.0)]}
+    world = ref.unwrapped.world
+    for i, pos in enumerate(layout["agents"]):
+        ours.core.agent_pos[0, i] = pos
+        world.agents[i].state.p_pos = np.array(pos)
+    for i, pos in enumerate(layout["landmarks"]):
+        ours.core.landmark_pos[0, i] = pos
+        world.landmarks[i].state.p_pos = np.array(pos)
+    o_ours, _ = ours.core.observe()
+    o_ref = ref.unwrapped.scenario.observation(world.agents[0], world)
+    np.testing.assert_array_equal(o_ref[4:6], [0.5, 0.0])  # mpe2: visible at exactly the radius
+    np.testing.assert_array_equal(o_ours[0, 0, 4:6], [0.0, 0.0])  # ours: unseen
+
+
+@pytest.mark.parametrize("version", SPREAD_VERSIONS)
+def test_state_matches_mpe2_layout(version: str) -> None:
     """state() is every agent's full observation concatenated, as mpe2's (without comm)."""
     ours = coopnav_v0.parallel_env(physics="mpe2", reward="mpe2")
-    ref = mpe2_spread.parallel_env(continuous_actions=True)
+    ref = spread_module(version).parallel_env(continuous_actions=True)
     ours.reset(seed=7)
     ref.reset(seed=7)
     s_ours, s_ref = ours.state(), ref.state()

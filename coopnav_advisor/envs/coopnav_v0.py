@@ -38,7 +38,7 @@ on the agent is `5.0 * (a[2] - a[1], a[4] - a[3])`. Values outside [0, 1] are cl
 dt 0.1, damping 0.25, mass 1, agent radius 0.15, landmark radius 0.05, softplus contact force
 100 with margin 1e-3 between agents; agents and landmarks start uniform in [-1, 1]^2.
 `physics="mpe"` (default) is the original MPE order that the paper used: `v = 0.75 v + F dt`,
-then `p = p + v dt`. `physics="mpe2"` is PettingZoo's simple_spread_v3 / mpe2 order: `p = p + v
+then `p = p + v dt`. `physics="mpe2"` is mpe2's order (simple_spread_v3 and v4): `p = p + v
 dt`, then `v = 0.75 v + F dt`. The two orders give different returns for the same policy.
 
 ### Rewards
@@ -47,16 +47,30 @@ dt`, then `v = 0.75 v + F dt`. The two orders give different returns for the sam
   `sum_j ( -sum_l min_a |p_a - p_l| - #{k : |p_j - p_k| < 0.3} )`, where k includes j itself (the
   original code counts each agent as colliding with itself). The paper's episode return is the
   sum over the 25 steps and over the agents.
-- `reward="mpe2"`: exactly simple_spread_v3, `r_i = (1 - local_ratio) * (-sum_l min_a |p_a -
-  p_l|) - local_ratio * #{k != i : |p_i - p_k| < 0.3}`.
+- `reward="mpe2"`: exactly mpe2's simple_spread (v3, v4), `r_i = (1 - local_ratio) * (-sum_l
+  min_a |p_a - p_l|) - local_ratio * #{k != i : |p_i - p_k| < 0.3}`.
 
 ### Episodes, seeding, infos
 
 Episodes last `max_cycles` steps and end by truncation, never termination. `reset(seed=s)` draws
-the initial positions exactly as mpe2's simple_spread_v3 does for the same seed, so the two can be
-compared step by step. Besides `teacher_obs`, each agent's info holds the step's `collisions`
-(other agents touching it), `landmark_distance` (summed distance from each landmark to its
-nearest agent) and `covered` (landmarks with an agent within 0.1).
+the initial positions exactly as mpe2's simple_spread (v3, v4) does for the same seed, so the two
+can be compared step by step. Besides `teacher_obs`, each agent's info holds the step's
+`collisions` (other agents touching it), `landmark_distance` (summed distance from each landmark
+to its nearest agent) and `covered` (landmarks with an agent within 0.1). `reset()` returns the
+same keys with zeros (no step has happened yet), so wrappers that size their info specs from
+`reset()` (TorchRL's `PettingZooWrapper`) see every key.
+
+### Against mpe2
+
+With `physics="mpe2", reward="mpe2"` an episode equals mpe2's `simple_spread_v4` (and the older
+`simple_spread_v3`) step for step, for the same seed and actions. mpe2 1.2 added radius-limited
+observations (`radius=r, knn_mode="masked"`: entities outside the radius read as zeros in their
+usual slots); at a finite `visibility` this env equals that too, with one difference at the
+boundary: mpe2 counts an entity at exactly distance `r` as visible (`<=`), this env, like the
+paper's code, as unseen (`<`). Exact ties have probability zero in continuous states.
+What this env adds: the original MPE integration order the paper used (`physics="mpe"`), the
+paper's shared reward, visibility flags, the teacher's full observation in every info, and the
+batched core.
 
 ### Arguments
 
@@ -152,8 +166,12 @@ class CoopNavParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         obs, teacher_obs = self.core.reset(seed=seed)
         self.agents = self.possible_agents[:]
+        # The same keys as step() (no step yet: zero statistics), so that wrappers which size
+        # their info specs from reset (TorchRL's PettingZooWrapper, BenchMARL) see every key.
         infos = {
-            agent: {"teacher_obs": teacher_obs[0, i]} for i, agent in enumerate(self.agents)
+            agent: {"teacher_obs": teacher_obs[0, i], "collisions": 0, "landmark_distance": 0.0,
+                    "covered": 0}
+            for i, agent in enumerate(self.agents)
         }
         if self.render_mode == "human":
             self.render()

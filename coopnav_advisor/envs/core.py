@@ -106,7 +106,7 @@ class BatchedCoopNav:
     Seeding: a batch owns one generator (gymnasium's ``seeding.np_random``); ``reset(seed=s)``
     reseeds it and ``reset()`` continues it. Each reset draws, per environment in order, the
     agents' then the landmarks' positions with ``uniform(-1, 1, 2)``, so with one environment the
-    episode starts exactly where mpe2's simple_spread_v3 starts for the same seed.
+    episode starts exactly where mpe2's simple_spread (v3, v4) starts for the same seed.
     """
 
     def __init__(
@@ -183,7 +183,7 @@ class BatchedCoopNav:
         if self.config.physics == "mpe":  # original MPE: velocity first, then position
             self.agent_vel = self.agent_vel * (1.0 - DAMPING) + force / MASS * DT
             self.agent_pos = self.agent_pos + self.agent_vel * DT
-        else:  # mpe2 / simple_spread_v3: position with the old velocity, then velocity
+        else:  # mpe2 (simple_spread v3, v4): position with the old velocity, then velocity
             self.agent_pos = self.agent_pos + self.agent_vel * DT
             self.agent_vel = self.agent_vel * (1.0 - DAMPING) + force / MASS * DT
         self.t += 1
