@@ -1,8 +1,8 @@
 """Learning curves of CoopNav runs: reward against environment steps, as the paper's Fig. A.6.
 
 Runs are found from their ``config.json`` + ``metrics.csv`` and grouped by (visibility, method);
-each group is drawn as the mean over its seeds with a band of one standard deviation, and the
-teacher's level as a dashed line. Runs of different lengths are compared on the steps they share.
+each group is drawn as the mean over its seeds with a band of one sample standard deviation
+(ddof = 1; no band for a single seed), and the teacher's level as a dashed line. Runs of different lengths are compared on the steps they share.
 """
 
 from __future__ import annotations
@@ -39,20 +39,27 @@ class Group:
     runs: list[Run]
 
     def curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Steps shared by every run, and the mean and std over runs at those steps."""
+        """Steps shared by every run, and the mean and sample sd over runs at those steps."""
         shared = sorted(set.intersection(*(set(r.steps.tolist()) for r in self.runs)))
         table = np.array([[r.returns[list(r.steps).index(s)] for s in shared] for r in self.runs])
-        return np.array(shared), table.mean(axis=0), table.std(axis=0)
+        return np.array(shared), table.mean(axis=0), sample_sd(table, axis=0)
 
     def value_at(self, step: int) -> tuple[float, float] | None:
-        """Mean and std over runs of the last evaluation at or before ``step``."""
+        """Mean and sample sd over runs of the last evaluation at or before ``step``."""
         values = []
         for run in self.runs:
             before = run.returns[run.steps <= step]
             if len(before) == 0:
                 return None
             values.append(before[-1])
-        return float(np.mean(values)), float(np.std(values))
+        return float(np.mean(values)), float(sample_sd(np.array(values)))
+
+
+def sample_sd(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Sample standard deviation (ddof = 1) over seeds; 0 for a single seed (no spread known)."""
+    if values.shape[axis] < 2:
+        return np.zeros(np.delete(values.shape, axis)) if values.ndim > 1 else np.float64(0.0)
+    return values.std(axis=axis, ddof=1)
 
 
 def find_runs(paths: list[str | Path]) -> list[Run]:

@@ -3,6 +3,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -73,15 +74,34 @@ def test_resume_refuses_a_finished_run(tmp_path):
     assert exit_info.value.code == 2
 
 
+@pytest.fixture
+def confident_teacher(tmp_path):
+    """A teacher that always picks action 2 (+x): a target far from the student's first policy."""
+    teacher = Actor(14)
+    with torch.no_grad():
+        teacher.head.weight.zero_()
+        teacher.head.bias.fill_(-20.0)
+        teacher.head.bias[2] = 20.0
+    path = tmp_path / "confident_teacher.pt"
+    save_actor(path, teacher, {"note": "always +x"})
+    return path
+
+
 @pytest.mark.parametrize("method", ["dagger", "bc_rl_static", "advisor"])
-def test_student_methods_run_end_to_end(tmp_path, tiny_teacher, method):
+def test_student_methods_run_end_to_end(tmp_path, confident_teacher, method):
     run = tmp_path / method
-    assert train_main(["--method", method, "--visibility", "1.2", "--teacher", str(tiny_teacher),
+    assert train_main(["--method", method, "--visibility", "1.2", "--teacher", str(confident_teacher),
                        "--out", str(run), *TINY]) == 0
     rows = read_metrics(run)
-    assert float(rows[-1]["imitation"]) >= 0
+    # a near-uniform student starts 0.8 away from a one-hot teacher; the imitation term shrinks
+    first, last = float(rows[1]["imitation"]), float(rows[-1]["imitation"])
+    assert last < first < 0.8
     if method == "advisor":
-        assert 0 < float(rows[-1]["advisor_weight"]) <= 1
+        alpha = json.loads((run / "config.json").read_text())["alpha"]
+        # the distance is at most 2, so the weight is at least exp(-2 alpha) (the exact weights
+        # are checked in test_maddpg_updates.py); the first logged update had the auxiliary policy
+        # still far from the teacher, so its weight is below the last one
+        assert np.exp(-2 * alpha) <= float(rows[1]["advisor_weight"]) < float(rows[-1]["advisor_weight"])
     if method == "dagger":
         assert rows[-1]["critic_loss"] == ""  # DAgger trains no critic
         assert 0 < float(rows[-1]["beta"]) < 1
