@@ -13,14 +13,22 @@ import typing
 from pathlib import Path
 
 from coopnav_advisor.envs.rendering import visibility_arg
-from coopnav_advisor.maddpg.learner import METHODS
+from coopnav_advisor.maddpg import learner as _learner
 
 CHOICES = {
-    "method": METHODS,
+    "method": _learner.METHODS,
     "critic": ("pic", "mlp"),
     "pool": ("max", "mean"),
     "physics": ("mpe", "mpe2"),
     "reward": ("paper", "mpe2"),
+    "imitation_reduction": _learner.IMITATION_REDUCTIONS,
+    "rl_weighting": _learner.RL_WEIGHTINGS,
+    "aux_policy": _learner.AUX_POLICIES,
+    "td_actor": _learner.TD_ACTORS,
+    "update_order": _learner.UPDATE_ORDERS,
+    "lr_schedule": ("linear", "half_linear"),
+    "dagger_mix": ("blend", "switch"),
+    "critic_batch": ("separate", "shared"),
 }
 
 

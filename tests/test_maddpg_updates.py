@@ -11,6 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from coopnav_advisor.maddpg import LearnerSettings, MADDPGLearner, ReplayBuffer
+from coopnav_advisor.maddpg.learner import PROJECT_V1_SETTINGS
 from coopnav_advisor.maddpg.train import TrainConfig, _evaluate_and_save, _restore
 
 B, N, OBS = 64, 3, 14
@@ -47,10 +48,15 @@ def grads(loss: torch.Tensor, params) -> list[torch.Tensor]:
 
 
 # ------------------------------------------------------------------ the TD target
-def test_td_target_computed_by_hand() -> None:
+@pytest.mark.parametrize("overrides, online, noise", [
+    ({}, True, False),  # the defaults: the released code's online actor, no noise
+    ({"td_actor": "target", "update_noise": True}, False, True),  # this project's earlier choice
+    ({"td_actor": "target", "update_noise": False}, False, False),
+])
+def test_td_target_computed_by_hand(overrides: dict, online: bool, noise: bool) -> None:
     torch.manual_seed(0)
-    learner = MADDPGLearner(N, OBS, LearnerSettings(method="rl", gamma=0.95))
-    perturb(learner.actor_target, 1)
+    learner = MADDPGLearner(N, OBS, LearnerSettings(method="rl", gamma=0.95, **overrides))
+    perturb(learner.actor_target, 1)  # online and target actors differ, as during training
     perturb(learner.critic_target, 2)
     batch = make_batch()
 
@@ -58,38 +64,69 @@ def test_td_target_computed_by_hand() -> None:
     loss, target = learner.critic_loss(batch)
 
     with torch.no_grad():
-        logits = learner.actor_target(batch["next_obs"])
-        next_actions = F.softmax(logits + gumbel(logits.shape, 5), dim=-1)
+        actor = learner.actor if online else learner.actor_target
+        logits = actor(batch["next_obs"])
+        next_actions = F.softmax(logits + (gumbel(logits.shape, 5) if noise else 0), dim=-1)
         next_q = learner.critic_target(batch["next_obs"], next_actions)[:, 0]
         expected = batch["reward"] + 0.95 * next_q
         q = learner.critic(batch["obs"], batch["actions"])[:, 0]
     torch.testing.assert_close(target, expected)
     torch.testing.assert_close(loss, ((q - expected) ** 2).mean())
-    # The target network really is the one used: the online pair gives another target.
+    # the other actor gives another target: the test can tell which one was used
     with torch.no_grad():
-        online = batch["reward"] + 0.95 * learner.critic(
-            batch["next_obs"], F.softmax(learner.actor(batch["next_obs"]) + gumbel(logits.shape, 5), -1))[:, 0]
-    assert not torch.allclose(online, expected, atol=1e-3)
+        other = learner.actor_target if online else learner.actor
+        other_target = batch["reward"] + 0.95 * learner.critic_target(
+            batch["next_obs"], F.softmax(other(batch["next_obs"]), -1))[:, 0]
+    assert not torch.allclose(other_target, expected, atol=1e-3)
 
 
 # ------------------------------------------------------------------ which terms reach which parameters
 def hand_terms(learner: MADDPGLearner, batch: dict, noise_seed: int) -> dict[str, torch.Tensor]:
-    """Per-term actor losses as scalars, recomputed from the definitions in the learner's docstring."""
+    """Per-term actor losses, recomputed from the definitions in the learner's docstring."""
+    settings = learner.settings
     obs = batch["obs"]
     features = learner.actor.body(obs)
     logits = learner.actor.head(features)
     probs = F.softmax(logits, dim=-1)
-    imitation = ((probs - batch["teacher_probs"]) ** 2).sum(-1)  # (B, N)
-    actions = F.softmax(logits + gumbel(logits.shape, noise_seed), dim=-1)
-    terms = {"imitation": imitation, "penalty": 1e-3 * logits.pow(2).mean()}
-    # -Q through every agent's action at once; split per agent via dQ/da_i . a_i
+    terms = {"imitation": ((probs - batch["teacher_probs"]) ** 2).sum(-1),  # (B, N)
+             "penalty": settings.logit_penalty * logits.pow(2).mean()}
+    noise = gumbel(logits.shape, noise_seed) if settings.update_noise else 0.0
+    actions = F.softmax(logits + noise, dim=-1)
+    # -Q through every agent's action at once, split per agent via dQ/da_i . a_i
     probe = actions.detach().requires_grad_(True)
     (dq,) = torch.autograd.grad(learner.critic(obs, probe).sum(), probe)
     terms["rl"] = -(dq * actions).sum(-1)  # (B, N)
     if learner.actor.has_aux_head:
-        aux_probs = F.softmax(learner.actor.aux(features), dim=-1)
-        terms["aux"] = ((aux_probs - batch["teacher_probs"]) ** 2).sum(-1)
+        aux_logits = learner.actor.aux(features)
+    elif learner.aux_actor is not None:
+        with torch.no_grad():
+            aux_logits = learner.aux_actor(obs)
+    else:
+        return terms
+    terms["aux"] = ((F.softmax(aux_logits, -1) - batch["teacher_probs"]) ** 2).sum(-1)
     return terms
+
+
+def expected_actor_loss(learner: MADDPGLearner, terms: dict) -> torch.Tensor:
+    """The actor loss of the released code (defaults) or of this project's earlier choices."""
+    settings = learner.settings
+    agents = (lambda x: x.mean(-1)) if settings.imitation_reduction == "mean" else (lambda x: x.sum(-1))
+    if learner.method == "rl":
+        return terms["rl"].sum(-1).mean() + terms["penalty"]
+    if learner.method == "dagger":  # imitation only: no RL, no logit penalty
+        return agents(terms["imitation"]).mean()
+    if learner.method == "bc_rl_static":
+        w = torch.full_like(terms["imitation"], 0.5)
+    else:
+        w = torch.exp(-settings.alpha * terms["aux"].detach())
+    loss = agents(w * terms["imitation"]).mean()
+    if settings.rl_weighting == "batch_mean":
+        loss = loss + (1 - w).mean() * (terms["rl"].sum(-1).mean() + terms["penalty"])
+    else:
+        loss = loss + ((1 - w) * terms["rl"]).sum(-1).mean() + terms["penalty"]
+    if learner.actor.has_aux_head:
+        loss = loss + agents(terms["aux"]).mean()
+    return loss
 
 
 def learner_loss(learner: MADDPGLearner, batch: dict, noise_seed: int) -> torch.Tensor:
@@ -99,40 +136,38 @@ def learner_loss(learner: MADDPGLearner, batch: dict, noise_seed: int) -> torch.
     return loss
 
 
+SETTINGS = {"released": {}, "project_v1": {k: v for k, v in PROJECT_V1_SETTINGS.items() if k != "alpha"}}
+
+
+@pytest.mark.parametrize("kind", list(SETTINGS))
 @pytest.mark.parametrize("method", ["rl", "dagger", "bc_rl_static", "advisor"])
-def test_actor_gradients_come_from_the_right_terms(method: str) -> None:
+def test_actor_gradients_come_from_the_right_terms(method: str, kind: str) -> None:
     torch.manual_seed(0)
-    learner = MADDPGLearner(N, OBS, LearnerSettings(method=method, alpha=3.0))
+    learner = MADDPGLearner(N, OBS, LearnerSettings(method=method, alpha=3.0, **SETTINGS[kind]))
     perturb(learner.actor, 3, scale=0.3)  # a non-uniform policy, so that every term is non-zero
+    if learner.aux_actor is not None:
+        perturb(learner.aux_actor, 5, scale=0.3)
     batch = make_batch(1)
     params = dict(learner.actor.named_parameters())
     got = dict(zip(params, grads(learner_loss(learner, batch, 9), params.values())))
     terms = hand_terms(learner, batch, 9)
-
-    if method == "rl":
-        expected = terms["rl"].sum(-1).mean() + terms["penalty"]
-    elif method == "dagger":  # imitation only: no RL, no logit penalty
-        expected = terms["imitation"].sum(-1).mean()
-    elif method == "bc_rl_static":
-        expected = (0.5 * terms["imitation"] + 0.5 * terms["rl"]).sum(-1).mean() + terms["penalty"]
-    else:
-        w = torch.exp(-3.0 * terms["aux"].detach())
-        main = (w * terms["imitation"] + (1 - w) * terms["rl"]).sum(-1).mean() + terms["penalty"]
-        # the auxiliary head learns from its own imitation term only ...
-        aux_only = dict(zip(params, grads(terms["aux"].sum(-1).mean(), params.values())))
-        for name in ("aux.weight", "aux.bias"):
-            torch.testing.assert_close(got[name], aux_only[name])
-        # ... and the main head gets nothing from it
-        main_only = dict(zip(params, grads(main, params.values())))
-        for name in ("head.weight", "head.bias"):
-            torch.testing.assert_close(got[name], main_only[name])
-        expected = main + terms["aux"].sum(-1).mean()
+    expected = expected_actor_loss(learner, terms)
     want = dict(zip(params, grads(expected, params.values())))
     for name in params:
-        if want[name] is None:
-            assert got[name] is None or torch.count_nonzero(got[name]) == 0, name
-        else:
-            torch.testing.assert_close(got[name], want[name], rtol=1e-4, atol=1e-7, msg=name)
+        torch.testing.assert_close(got[name], want[name], rtol=1e-4, atol=1e-7, msg=name)
+
+    if learner.actor.has_aux_head:
+        # the auxiliary head learns from its own imitation term only ...
+        aux_only = grads(terms["aux"].sum(-1).mean(), [params["aux.weight"], params["aux.bias"]])
+        torch.testing.assert_close(got["aux.weight"], aux_only[0])
+        torch.testing.assert_close(got["aux.bias"], aux_only[1])
+        # ... and the main head gets nothing from that term
+        without_aux = grads(expected - terms["aux"].sum(-1).mean(), [params["head.weight"]])
+        torch.testing.assert_close(got["head.weight"], without_aux[0])
+    if learner.aux_actor is not None:
+        # the separate auxiliary network gets no gradient from the actor's loss
+        learner_loss(learner, batch, 9).backward()
+        assert all(p.grad is None for p in learner.aux_actor.parameters())
     if method == "dagger":
         # and DAgger's critic is never trained
         before = [p.clone() for p in learner.critic.parameters()]
@@ -146,10 +181,9 @@ def test_logit_penalty_is_what_separates_rl_from_its_surrogate() -> None:
     torch.manual_seed(0)
     with_penalty = MADDPGLearner(N, OBS, LearnerSettings(method="rl", logit_penalty=0.5))
     without = MADDPGLearner(N, OBS, LearnerSettings(method="rl", logit_penalty=0.0))
-    without.actor.load_state_dict(with_penalty.actor.state_dict())
-    without.critic.load_state_dict(with_penalty.critic.state_dict())
     perturb(with_penalty.actor, 4, 0.3)
     without.actor.load_state_dict(with_penalty.actor.state_dict())
+    without.critic.load_state_dict(with_penalty.critic.state_dict())
     batch = make_batch(2)
     difference = learner_loss(with_penalty, batch, 1) - learner_loss(without, batch, 1)
     logits = with_penalty.actor(batch["obs"])

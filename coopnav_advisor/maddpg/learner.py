@@ -1,25 +1,32 @@
 """One MADDPG learner for every CoopNav method: RL, DAgger, the static IL+RL mix and ADVISOR.
 
-All agents share one actor (and one centralized critic, the reward being shared). An update is
+All agents share one actor (and one centralized critic, the reward being shared). An update is,
+with the defaults (those of the paper's released code, IouJenLiu/advisor_mpe ``maddpg/``):
 
-1. critic (methods with RL): ``y = r + gamma * Q'(o', a')`` with ``a'`` a Gumbel-softmax sample
-   of the target actor at ``o'``; mean squared TD error; gradient-norm clipping; Adam.
-2. actor: per sample (batch element b, agent i) an imitation term and an RL term, combined by
-   the loss core (:mod:`coopnav_advisor.losses`):
+1. actor, on one sampled batch: per sample (batch element b, agent i) an imitation term and an RL
+   term, combined by the loss core (:mod:`coopnav_advisor.losses`):
 
    - imitation ``|p_teacher - p_student|^2`` (the paper's CoopNav distance), with the teacher's
-     probabilities stored in the buffer;
-   - RL: the deterministic-policy-gradient surrogate ``-(dQ/da_i) . a_i`` with ``dQ/da_i``
-     evaluated at the actor's own Gumbel-softmax actions and held constant, so that its
-     gradient summed over agents is exactly the gradient of ``-Q(o, a(o))``, split per agent;
-     that split is what lets ADVISOR weight RL per agent and per state;
-   - ``rl``: RL only; ``dagger``: imitation only; ``bc_rl_static``: ``0.5 * IL + 0.5 * RL``;
-     ``advisor``: ``w * IL + (1 - w) * RL`` with ``w = exp(-alpha |p_aux - p_teacher|^2)`` from
-     an auxiliary imitation-only head trained beside the main head.
+     probabilities stored in the buffer; averaged over agents (``imitation_reduction="mean"``);
+   - RL: the deterministic-policy-gradient surrogate ``-(dQ/da_i) . a_i`` with ``a = softmax(
+     logits)`` (no Gumbel noise in the update: ``update_noise=False``) and ``dQ/da_i`` held
+     constant, so that its gradient summed over agents is exactly the gradient of ``-Q(o, a(o))``;
+     plus the small logit penalty ``logit_penalty * mean(logits^2)``;
+   - ``rl``: RL only; ``dagger``: imitation only (its gradient is not clipped:
+     ``clip_imitation_grad=False``); ``bc_rl_static``: imitation weighted 0.5, RL 0.5;
+     ``advisor``: imitation weighted ``w = exp(-alpha |p_aux - p_teacher|^2)`` per sample, RL
+     weighted by the batch mean of ``1 - w`` (``rl_weighting="batch_mean"``, what the released
+     code computes), where ``p_aux`` comes from a separate imitation-only network with its own
+     Adam optimiser (``aux_policy="network"``), updated after the actor on the same batch.
+2. soft update of the target actor and (methods with RL) the target critic by ``tau``.
+3. critic (methods with RL), on a second sampled batch: ``y = r + gamma * Q'(o', a')`` with
+   ``a' = softmax(actor(o'))`` of the online actor (``td_actor="online"``); mean squared TD error;
+   gradient-norm clipping; Adam; another soft update of the target critic (so two per update:
+   ``critic_target_updates=2``).
 
-   The per-sample losses are summed over agents and averaged over the batch; RL methods add the
-   paper code's small logit penalty ``1e-3 * mean(logits^2)``.
-3. soft update of both target networks by ``tau``.
+Every released choice is a setting; :data:`PROJECT_V1_SETTINGS` holds this project's earlier
+choices (critic first on the same batch, Gumbel noise in the update, the target actor in the TD
+target, imitation summed over agents, per-sample RL weights, an auxiliary head).
 """
 
 from __future__ import annotations
@@ -33,10 +40,29 @@ import torch.nn.functional as F
 
 from coopnav_advisor.actors import Actor, gumbel_softmax_sample
 from coopnav_advisor.critics import make_critic
-from coopnav_advisor.losses import advisor_weight, mix_losses, squared_l2_distance
+from coopnav_advisor.losses import advisor_weight, squared_l2_distance
 
 METHODS = ("rl", "dagger", "bc_rl_static", "advisor")
 TEACHER_METHODS = ("dagger", "bc_rl_static", "advisor")
+IMITATION_REDUCTIONS = ("mean", "sum")
+RL_WEIGHTINGS = ("batch_mean", "per_sample")
+AUX_POLICIES = ("network", "head")
+TD_ACTORS = ("online", "target")
+UPDATE_ORDERS = ("actor_first", "critic_first")
+
+# This project's choices before it followed the released code (runs up to the visibility-1.6
+# reproduction); a config without these fields is read with these values.
+PROJECT_V1_SETTINGS = {
+    "alpha": 0.01,
+    "imitation_reduction": "sum",
+    "rl_weighting": "per_sample",
+    "aux_policy": "head",
+    "update_noise": True,
+    "td_actor": "target",
+    "critic_target_updates": 1,
+    "update_order": "critic_first",
+    "clip_imitation_grad": True,
+}
 
 
 @dataclass
@@ -51,10 +77,27 @@ class LearnerSettings:
     gamma: float = 0.95
     tau: float = 0.01
     grad_clip: float = 0.5
-    alpha: float = 0.01
+    alpha: float = 0.4
     advisor_threshold: float = 0.0
     static_weight: float = 0.5
     logit_penalty: float = 1e-3
+    imitation_reduction: str = "mean"
+    rl_weighting: str = "batch_mean"
+    aux_policy: str = "network"
+    update_noise: bool = False
+    td_actor: str = "online"
+    critic_target_updates: int = 2
+    update_order: str = "actor_first"
+    clip_imitation_grad: bool = False
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("method", METHODS), ("imitation_reduction", IMITATION_REDUCTIONS),
+                              ("rl_weighting", RL_WEIGHTINGS), ("aux_policy", AUX_POLICIES),
+                              ("td_actor", TD_ACTORS), ("update_order", UPDATE_ORDERS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if self.critic_target_updates not in (1, 2):
+            raise ValueError(f"critic_target_updates must be 1 or 2, got {self.critic_target_updates!r}")
 
 
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
@@ -64,17 +107,23 @@ def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
 
 
 class MADDPGLearner:
-    """Networks, optimizers and the update of one CoopNav run; see the module docstring."""
+    """Networks, optimizers and the update of one CoopNav run; see the module docstring.
+
+    ``lr_schedule``: ``None`` (fixed), ``"linear"`` (the released code: the train loop calls
+    :meth:`begin_episodes` and the lr falls linearly from the first episode to 0 at
+    ``total_episodes``) or ``"half_linear"`` (constant for half of ``total_updates``, then linear
+    to 0, stepped per update).
+    """
 
     def __init__(self, num_agents: int, obs_dim: int, settings: LearnerSettings,
-                 total_updates: int | None = None, lr_decay: bool = False) -> None:
-        if settings.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {settings.method!r}")
+                 total_updates: int | None = None, lr_decay: bool = False,
+                 lr_schedule: str = "half_linear", total_episodes: int | None = None) -> None:
         self.settings = settings
         self.method = settings.method
         self.uses_rl = settings.method != "dagger"
         self.num_agents = num_agents
-        self.actor = Actor(obs_dim, settings.hidden, aux_head=settings.method == "advisor")
+        head_aux = settings.method == "advisor" and settings.aux_policy == "head"
+        self.actor = Actor(obs_dim, settings.hidden, aux_head=head_aux)
         self.actor_target = copy.deepcopy(self.actor)
         # foreach: one fused kernel per step instead of one per parameter (small nets, CPU).
         self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=settings.lr, foreach=True)
@@ -83,32 +132,76 @@ class MADDPGLearner:
         self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=settings.lr, foreach=True)
         for net in (self.actor_target, self.critic_target):
             net.requires_grad_(False)
+        # ADVISOR's auxiliary imitation-only policy as its own network and optimiser (released code)
+        self.aux_actor = self.aux_optim = None
+        if settings.method == "advisor" and settings.aux_policy == "network":
+            self.aux_actor = Actor(obs_dim, settings.hidden)
+            self.aux_optim = torch.optim.Adam(self.aux_actor.parameters(), lr=settings.lr, foreach=True)
+        self._decayed = (self.actor_optim, self.critic_optim) if self.uses_rl else (self.actor_optim,)
+        self.lr_schedule = lr_schedule if lr_decay else None
+        self.total_episodes = total_episodes
         self.schedulers = []
-        if lr_decay:
+        if self.lr_schedule == "half_linear":
             if not total_updates:
-                raise ValueError("lr_decay needs total_updates")
-            factor = _paper_lr_schedule(total_updates)
-            used = (self.actor_optim, self.critic_optim) if self.uses_rl else (self.actor_optim,)
-            self.schedulers = [torch.optim.lr_scheduler.LambdaLR(opt, factor) for opt in used]
+                raise ValueError("lr_schedule 'half_linear' needs total_updates")
+            factor = _half_linear_schedule(total_updates)
+            self.schedulers = [torch.optim.lr_scheduler.LambdaLR(opt, factor) for opt in self._decayed]
+        elif self.lr_schedule == "linear":
+            if not total_episodes:
+                raise ValueError("lr_schedule 'linear' needs total_episodes")
+        elif self.lr_schedule is not None:
+            raise ValueError(f"lr_schedule must be 'linear' or 'half_linear', got {lr_schedule!r}")
 
     # ------------------------------------------------------------------ the update
-    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """One critic and one actor step on ``batch`` (tensors as stored by the replay buffer)."""
+    def begin_episodes(self, episodes_done: int) -> None:
+        """Set the lr for the episodes that start now (``lr_schedule="linear"``; else nothing).
+
+        The released code lowers the lr after every episode i to ``lr * (1 - i / E)``, so episode
+        k >= 1 runs at ``lr * (1 - (k - 1) / E)``; here a batch of environments starts its
+        episodes together and runs at the value of its first episode.
+        """
+        if self.lr_schedule != "linear":
+            return
+        factor = max(0.0, 1.0 - max(episodes_done - 1, 0) / self.total_episodes)
+        for optim in self._decayed:
+            for group in optim.param_groups:
+                group["lr"] = self.settings.lr * factor
+
+    def update(self, batch: dict[str, torch.Tensor],
+               critic_batch: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
+        """One actor and one critic step; the critic's on ``critic_batch`` when given."""
+        critic_batch = batch if critic_batch is None else critic_batch
+        tau = self.settings.tau
         stats: dict[str, float] = {}
-        if self.uses_rl:
-            stats.update(self._update_critic(batch))
-        stats.update(self._update_actor(batch))
-        soft_update(self.actor_target, self.actor, self.settings.tau)
-        if self.uses_rl:
-            soft_update(self.critic_target, self.critic, self.settings.tau)
+        if self.settings.update_order == "actor_first":  # the released order
+            stats.update(self._update_actor(batch))
+            soft_update(self.actor_target, self.actor, tau)
+            if self.uses_rl:
+                if self.settings.critic_target_updates == 2:
+                    soft_update(self.critic_target, self.critic, tau)
+                stats.update(self._update_critic(critic_batch))
+                soft_update(self.critic_target, self.critic, tau)
+        else:
+            if self.uses_rl:
+                stats.update(self._update_critic(critic_batch))
+            stats.update(self._update_actor(batch))
+            soft_update(self.actor_target, self.actor, tau)
+            if self.uses_rl:
+                for _ in range(self.settings.critic_target_updates):
+                    soft_update(self.critic_target, self.critic, tau)
         for scheduler in self.schedulers:
             scheduler.step()
         return stats
 
+    def _policy(self, logits: torch.Tensor) -> torch.Tensor:
+        """The actions an update differentiates through: softmax, or a Gumbel-softmax sample."""
+        return gumbel_softmax_sample(logits) if self.settings.update_noise else F.softmax(logits, dim=-1)
+
     def critic_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean squared TD error and the TD target (no gradient through the target)."""
         with torch.no_grad():
-            next_actions = gumbel_softmax_sample(self.actor_target(batch["next_obs"]))
+            actor = self.actor if self.settings.td_actor == "online" else self.actor_target
+            next_actions = self._policy(actor(batch["next_obs"]))
             next_q = self.critic_target(batch["next_obs"], next_actions).squeeze(-1)
             target = batch["reward"] + self.settings.gamma * next_q
         q = self.critic(batch["obs"], batch["actions"]).squeeze(-1)
@@ -124,8 +217,15 @@ class MADDPGLearner:
         return {"critic_loss": loss.item(), "critic_grad_norm": grad_norm.item(),
                 "td_target": target.mean().item()}
 
+    def _over_agents(self, per_agent: torch.Tensor) -> torch.Tensor:
+        """(B, N) -> (B,): the imitation terms' reduction over agents."""
+        if self.settings.imitation_reduction == "mean":
+            return per_agent.mean(dim=-1)
+        return per_agent.sum(dim=-1)
+
     def actor_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """The method's actor loss (scalar) and its parts; see the module docstring."""
+        settings = self.settings
         obs = batch["obs"]
         if self.actor.has_aux_head:
             logits, aux_logits = self.actor.forward_with_aux(obs)
@@ -134,31 +234,41 @@ class MADDPGLearner:
         stats: dict[str, float] = {}
         teacher_probs = batch.get("teacher_probs")
         imitation = None
-        if self.method in ("dagger", "bc_rl_static", "advisor"):
+        if self.method in TEACHER_METHODS:
             imitation = squared_l2_distance(F.softmax(logits, dim=-1), teacher_probs)  # (B, N)
             stats["imitation"] = imitation.mean().item()
-        rl = None
-        if self.uses_rl:
-            actions = gumbel_softmax_sample(logits)
-            rl, q = self._policy_gradient_surrogate(obs, actions)  # (B, N), (B,)
-            stats["q"] = q.mean().item()
+        if not self.uses_rl:  # dagger
+            loss = self._over_agents(imitation).mean()
+            stats["actor_loss"] = loss.item()
+            return loss, stats
 
+        rl, q = self._policy_gradient_surrogate(obs, self._policy(logits))  # (B, N), (B,)
+        stats["q"] = q.mean().item()
+        penalty = settings.logit_penalty * logits.pow(2).mean()
         if self.method == "rl":
-            per_sample = rl
-        elif self.method == "dagger":
-            per_sample = imitation
-        elif self.method == "bc_rl_static":
-            per_sample = mix_losses(imitation, rl, self.settings.static_weight)
+            loss = rl.sum(dim=-1).mean() + penalty
+            stats["actor_loss"] = loss.item()
+            return loss, stats
+
+        if self.method == "bc_rl_static":
+            weight = torch.full_like(imitation, settings.static_weight)
         else:  # advisor
+            if aux_logits is None:  # the separate auxiliary network: read only, trained apart
+                with torch.no_grad():
+                    aux_logits = self.aux_actor(obs)
             aux_distance = squared_l2_distance(F.softmax(aux_logits, dim=-1), teacher_probs)
-            weight = advisor_weight(aux_distance, self.settings.alpha, self.settings.advisor_threshold)
-            per_sample = mix_losses(imitation, rl, weight) + aux_distance
+            weight = advisor_weight(aux_distance, settings.alpha, settings.advisor_threshold)
             stats["advisor_weight"] = weight.mean().item()
             stats["aux_imitation"] = aux_distance.mean().item()
-
-        loss = per_sample.sum(dim=-1).mean()
-        if self.uses_rl:
-            loss = loss + self.settings.logit_penalty * logits.pow(2).mean()
+        loss = self._over_agents(weight * imitation).mean()
+        if settings.rl_weighting == "batch_mean":
+            # the released code's (B,) RL weights times its (B, 1) policy loss broadcast to
+            # (B, B), whose mean is mean(1 - w) * mean(policy loss + penalty)
+            loss = loss + (1.0 - weight).mean() * (rl.sum(dim=-1).mean() + penalty)
+        else:
+            loss = loss + ((1.0 - weight) * rl).sum(dim=-1).mean() + penalty
+        if self.actor.has_aux_head:  # the head learns from its own imitation term only
+            loss = loss + self._over_agents(aux_distance).mean()
         stats["actor_loss"] = loss.item()
         return loss, stats
 
@@ -174,11 +284,31 @@ class MADDPGLearner:
         loss, stats = self.actor_loss(batch)
         self.actor_optim.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.actor.parameters(), self.settings.grad_clip,
-                                             foreach=True)
+        if self.uses_rl or self.settings.clip_imitation_grad:
+            grad_norm = nn.utils.clip_grad_norm_(self.actor.parameters(), self.settings.grad_clip,
+                                                 foreach=True)
+        else:  # the released imitation update does not clip
+            grad_norm = torch.norm(torch.stack([p.grad.norm() for p in self.actor.parameters()
+                                                if p.grad is not None]))
         self.actor_optim.step()
         stats["actor_grad_norm"] = grad_norm.item()
+        if self.aux_actor is not None:
+            stats.update(self._update_aux(batch))
         return stats
+
+    def aux_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The separate auxiliary policy's imitation loss (released: its own update, unclipped)."""
+        probs = F.softmax(self.aux_actor(batch["obs"]), dim=-1)
+        return self._over_agents(squared_l2_distance(probs, batch["teacher_probs"])).mean()
+
+    def _update_aux(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        loss = self.aux_loss(batch)
+        self.aux_optim.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.settings.clip_imitation_grad:
+            nn.utils.clip_grad_norm_(self.aux_actor.parameters(), self.settings.grad_clip, foreach=True)
+        self.aux_optim.step()
+        return {"aux_loss": loss.item()}
 
     # ------------------------------------------------------------------ state
     @property
@@ -194,6 +324,8 @@ class MADDPGLearner:
             "actor_optim": self.actor_optim.state_dict(),
             "critic_optim": self.critic_optim.state_dict(),
             "schedulers": [s.state_dict() for s in self.schedulers],
+            **({"aux_actor": self.aux_actor.state_dict(), "aux_optim": self.aux_optim.state_dict()}
+               if self.aux_actor is not None else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -205,10 +337,14 @@ class MADDPGLearner:
         self.critic_optim.load_state_dict(state["critic_optim"])
         for scheduler, s in zip(self.schedulers, state["schedulers"]):
             scheduler.load_state_dict(s)
+        if self.aux_actor is not None:
+            self.aux_actor.load_state_dict(state["aux_actor"])
+            self.aux_optim.load_state_dict(state["aux_optim"])
 
 
-def _paper_lr_schedule(total_updates: int):
-    """The PIC code's decay: constant for the first half of the updates, then linear to 0."""
+def _half_linear_schedule(total_updates: int):
+    """Constant for the first half of the updates, then linear to 0 (this project's earlier decay,
+    the unused ``lambda1`` of the released ``ddpg_vec.py``)."""
     half = total_updates / 2
 
     def factor(update: int) -> float:

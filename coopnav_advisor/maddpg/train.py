@@ -30,10 +30,23 @@ from coopnav_advisor.checkpoint import atomic_write_json, load_checkpoint, save_
 from coopnav_advisor.envs.core import BatchedCoopNav
 from coopnav_advisor.evaluation import evaluate
 from coopnav_advisor.maddpg.buffer import ReplayBuffer
-from coopnav_advisor.maddpg.learner import METHODS, TEACHER_METHODS, LearnerSettings, MADDPGLearner
+from coopnav_advisor.maddpg.learner import (
+    METHODS,
+    PROJECT_V1_SETTINGS,
+    TEACHER_METHODS,
+    LearnerSettings,
+    MADDPGLearner,
+)
 
 DEFAULT_LR = {"rl": 1e-2, "dagger": 1e-2, "bc_rl_static": 5e-3, "advisor": 5e-3}
 DEFAULT_LR_DECAY = {"rl": True, "dagger": True, "bc_rl_static": False, "advisor": False}
+LR_SCHEDULES = ("linear", "half_linear")
+DAGGER_MIXES = ("blend", "switch")
+CRITIC_BATCHES = ("separate", "shared")
+# The earlier choices of the training loop; with PROJECT_V1_SETTINGS they are what a config that
+# lacks these fields (a run from before the released settings became the defaults) is read with.
+PROJECT_V1_CONFIG = {**PROJECT_V1_SETTINGS, "lr_schedule": "half_linear", "dagger_mix": "switch",
+                     "critic_batch": "shared"}
 
 METRIC_FIELDS = [
     "step", "episodes", "updates", "wall_time", "return_mean", "return_std", "mpe2_return",
@@ -44,7 +57,8 @@ METRIC_FIELDS = [
 
 @dataclass
 class TrainConfig:
-    """Everything that defines a CoopNav run (defaults: the paper's code, DESIGN.md).
+    """Everything that defines a CoopNav run (defaults: the paper's released code, see the README's
+    "The released code's settings"; :data:`PROJECT_V1_CONFIG` lists this project's earlier choices).
 
     method: "rl" (MADDPG), "dagger", "bc_rl_static" or "advisor".
     visibility: the student's visibility radius (> 0; ``math.inf`` for full observation).
@@ -57,12 +71,31 @@ class TrainConfig:
     batch_size, buffer_size, gamma, tau, hidden, grad_clip: as the paper's code.
     lr: Adam learning rate of actor and critic; None = method default (1e-2 for rl/dagger,
         5e-3 for the static mix and ADVISOR). lr_decay: None = method default (rl and dagger
-        decay as the PIC code: constant for half the updates, then linearly to 0).
-    alpha: ADVISOR's temperature in ``w = exp(-alpha d)`` (the paper's CoopNav runs: 0.01).
+        decay, the static mix and ADVISOR keep a fixed lr).
+    lr_schedule: "linear" (released: from the first episode linearly to 0 at the last) or
+        "half_linear" (constant for half the updates, then linearly to 0).
+    alpha: ADVISOR's temperature in ``w = exp(-alpha d)`` (released scripts: 0.4; the paper's
+        text says 0.01).
+    imitation_reduction: "mean" (released) or "sum" of the imitation terms over agents.
+    rl_weighting: "batch_mean" (released: the RL term and logit penalty weighted by the batch
+        mean of 1 - w) or "per_sample" (each agent's RL term by its own 1 - w).
+    aux_policy: ADVISOR's imitation-only policy as a separate "network" with its own optimiser
+        (released) or a second "head" on the actor's body.
+    update_noise: Gumbel noise on the actions the update differentiates through and the TD
+        target's next actions (released: False, plain softmax).
+    td_actor: "online" (released) or "target" actor for the TD target's next actions.
+    critic_target_updates: soft updates of the target critic per update (released: 2).
+    update_order: "actor_first" (released) or "critic_first".
+    critic_batch: "separate" (released: the critic samples its own batch) or "shared".
+    clip_imitation_grad: clip DAgger's (and the auxiliary network's) gradient norm too
+        (released: no).
     advisor_threshold: weights below it become 0 (0 = off, as the paper's CoopNav runs).
     static_weight: the imitation weight of bc_rl_static (0.5).
     logit_penalty: RL methods add ``logit_penalty * mean(logits^2)`` to the actor loss (PIC code).
-    dagger_beta: DAgger executes the teacher's action with probability beta ** episode.
+    dagger_beta: DAgger's teacher share is beta ** episode.
+    dagger_mix: "blend" (released: executes beta * a_teacher + (1 - beta) * a_student, both
+        Gumbel-softmax samples) or "switch" (each agent executes the teacher's sample with
+        probability beta, else its own).
     teacher: path of the teacher actor; None = the shipped full-visibility teacher.
     eval_every / eval_episodes / eval_seed: evaluation schedule (the paper: 25k steps, 200 episodes).
     physics / reward: the environment (the paper: "mpe" / "paper").
@@ -87,11 +120,22 @@ class TrainConfig:
     grad_clip: float = 0.5
     lr: float | None = None
     lr_decay: bool | None = None
-    alpha: float = 0.01
+    lr_schedule: str = "linear"
+    alpha: float = 0.4
     advisor_threshold: float = 0.0
     static_weight: float = 0.5
     logit_penalty: float = 1e-3
+    imitation_reduction: str = "mean"
+    rl_weighting: str = "batch_mean"
+    aux_policy: str = "network"
+    update_noise: bool = False
+    td_actor: str = "online"
+    critic_target_updates: int = 2
+    update_order: str = "actor_first"
+    critic_batch: str = "separate"
+    clip_imitation_grad: bool = False
     dagger_beta: float = 0.99995
+    dagger_mix: str = "blend"
     teacher: str | None = None
     eval_every: int = 25_000
     eval_episodes: int = 200
@@ -124,6 +168,11 @@ class TrainConfig:
             raise ValueError(f"dagger_beta must be in (0, 1], got {self.dagger_beta}")
         if self.alpha < 0:
             raise ValueError(f"alpha must be >= 0, got {self.alpha}")
+        for name, allowed in (("lr_schedule", LR_SCHEDULES), ("dagger_mix", DAGGER_MIXES),
+                              ("critic_batch", CRITIC_BATCHES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        self.learner_settings()  # checks the learner's own choices
         lr = DEFAULT_LR[self.method] if self.lr is None else float(self.lr)
         if not lr > 0:
             raise ValueError(f"lr must be > 0, got {self.lr!r}")
@@ -135,9 +184,16 @@ class TrainConfig:
         data["visibility"] = "inf" if math.isinf(self.visibility) else self.visibility
         return data
 
+    def learner_settings(self) -> LearnerSettings:
+        """The learner's part of this config."""
+        return LearnerSettings(**{f.name: getattr(self, f.name)
+                                  for f in dataclasses.fields(LearnerSettings)})
+
     @classmethod
     def from_json(cls, data: dict) -> "TrainConfig":
-        data = dict(data)
+        """Read a config.json; fields it lacks take this project's earlier values where those
+        differ from today's defaults, so that an older run resumes as it was trained."""
+        data = {**PROJECT_V1_CONFIG, **data}
         data["visibility"] = float(data["visibility"])
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
@@ -145,6 +201,10 @@ class TrainConfig:
     @property
     def total_updates(self) -> int:
         return max(1, (self.steps - self.warmup) // self.update_every)
+
+    @property
+    def total_episodes(self) -> int:
+        return max(1, self.steps // self.max_cycles)
 
 
 def default_run_name(config: TrainConfig) -> str:
@@ -188,10 +248,9 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
                          physics=config.physics, reward=config.reward,
                          max_cycles=config.max_cycles, visibility_flags=config.visibility_flags,
                          seed=config.seed)
-    settings = LearnerSettings(**{f.name: getattr(config, f.name)
-                                  for f in dataclasses.fields(LearnerSettings)})
-    learner = MADDPGLearner(config.N, env.obs_dim, settings, total_updates=config.total_updates,
-                            lr_decay=config.lr_decay)
+    learner = MADDPGLearner(config.N, env.obs_dim, config.learner_settings(),
+                            total_updates=config.total_updates, lr_decay=config.lr_decay,
+                            lr_schedule=config.lr_schedule, total_episodes=config.total_episodes)
     buffer = ReplayBuffer(min(config.buffer_size, config.steps), config.N, env.obs_dim,
                           env.teacher_obs_dim, seed=config.seed + 1)
     mixing_rng = np.random.default_rng(config.seed + 2)
@@ -223,13 +282,18 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
                 pbar.set_postfix(eval_return=f"{row['return_mean']:.1f}")
         if finished:
             break
+        learner.begin_episodes(counters["episodes"])
         for _ in range(config.max_cycles):
             obs, teacher_obs = _collect_step(
                 config, env, learner, teacher, buffer, obs, teacher_obs, counters, mixing_rng)
             if len(buffer) >= config.warmup:
                 update_credit += updates_per_batch_step
                 while update_credit >= 1.0:
-                    last_stats = learner.update(_to_tensors(buffer.sample(config.batch_size)))
+                    batch = _to_tensors(buffer.sample(config.batch_size))
+                    critic_batch = None  # the released code samples the critic's batch apart
+                    if config.critic_batch == "separate" and learner.uses_rl:
+                        critic_batch = _to_tensors(buffer.sample(config.batch_size))
+                    last_stats = learner.update(batch, critic_batch)
                     counters["updates"] += 1
                     update_credit -= 1.0
             if pbar is not None:
@@ -251,7 +315,7 @@ def _load_teacher_for(config: TrainConfig):
 
 
 def dagger_beta(config: TrainConfig, episodes: int) -> float:
-    """Probability that DAgger executes the teacher's action during episode number ``episodes``."""
+    """DAgger's teacher share during episode number ``episodes`` (0 for the other methods)."""
     return config.dagger_beta ** episodes if config.method == "dagger" else 0.0
 
 
@@ -265,8 +329,12 @@ def _collect_step(config, env, learner, teacher, buffer, obs, teacher_obs, count
         teacher_probs = F.softmax(teacher_logits, dim=-1)
         beta = dagger_beta(config, counters["episodes"])
         if beta > 0:
-            use_teacher = torch.from_numpy(mixing_rng.random(actions.shape[:-1]) < beta)
-            actions = torch.where(use_teacher[..., None], gumbel_softmax_sample(teacher_logits), actions)
+            teacher_actions = gumbel_softmax_sample(teacher_logits)
+            if config.dagger_mix == "blend":  # released: the executed action is the blend
+                actions = beta * teacher_actions + (1.0 - beta) * actions
+            else:  # each agent executes the teacher's sample with probability beta
+                use_teacher = torch.from_numpy(mixing_rng.random(actions.shape[:-1]) < beta)
+                actions = torch.where(use_teacher[..., None], teacher_actions, actions)
         teacher_probs = teacher_probs.numpy()
     else:
         teacher_probs = np.zeros(actions.shape, np.float32)
