@@ -90,14 +90,18 @@ def train_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                         help="continue the run in RUN_DIR from its last checkpoint (other flags are ignored)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--tensorboard", action="store_true",
+                        help="also write the metrics (and ADVISOR's weight histogram) to RUN_DIR/tensorboard; "
+                             "needs the tensorboard package (pip install -e '.[tensorboard]')")
     args = parser.parse_args(argv)
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)}
+    options = {"progress": not args.no_progress, "tensorboard": args.tensorboard}
     try:
         if args.resume is not None:
-            run_dir = train(TrainConfig(), args.resume, resume=True, progress=not args.no_progress)
+            run_dir = train(TrainConfig(), args.resume, resume=True, **options)
         else:
-            run_dir = train(TrainConfig(**values), args.out, progress=not args.no_progress)
-    except (ValueError, FileNotFoundError, FileExistsError) as err:
+            run_dir = train(TrainConfig(**values), args.out, **options)
+    except (ValueError, FileNotFoundError, FileExistsError, ImportError) as err:
         parser.exit(2, f"coopnav-train: error: {err}\n")
     print(f"run written to {run_dir}")
     _print_table([_last_row(run_dir)])
@@ -130,7 +134,6 @@ def _fmt(value) -> str:
 
 
 def eval_main(argv: list[str] | None = None) -> int:
-    from coopnav_advisor.actors import load_actor
     from coopnav_advisor.checkpoint import CheckpointError
     from coopnav_advisor.evaluation import evaluate
 
@@ -151,14 +154,8 @@ def eval_main(argv: list[str] | None = None) -> int:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     rows = []
     for given in args.policies:
-        path = given / "actor.pt" if given.is_dir() else given
         try:
-            if str(given) == "teacher":
-                from coopnav_advisor.teachers import shipped_teacher_path
-
-                path = shipped_teacher_path()
-            card = _read_card(path)
-            actor = load_actor(path)
+            actor, card = load_policy(given)
         except CheckpointError as err:
             parser.exit(2, f"coopnav-eval: error: {err}\n")
         config = card.get("config", {})
@@ -171,6 +168,88 @@ def eval_main(argv: list[str] | None = None) -> int:
                           visibility_flags=flags)
         rows.append({"policy": f"{given} @vis {visibility:g}", "step": card.get("step", ""), **result})
     _print_table(rows)
+    return 0
+
+
+def load_policy(given: str | Path):
+    """``(actor, card)`` of a run directory (its actor.pt), an actor or training checkpoint, or
+    ``"teacher"`` (the shipped one); a clear CheckpointError otherwise."""
+    from coopnav_advisor.actors import load_actor
+
+    given = Path(given)
+    path = given / "actor.pt" if given.is_dir() else given
+    if str(given) == "teacher":
+        from coopnav_advisor.teachers import shipped_teacher_path
+
+        path = shipped_teacher_path()
+    card = _read_card(path)
+    return load_actor(path), card
+
+
+def render_main(argv: list[str] | None = None) -> int:
+    """``coopnav-render [POLICY] [--visibility V] [--with-teacher]``: one episode as GIF/MP4."""
+    import numpy as np
+    import torch
+
+    from coopnav_advisor.actors import gumbel_softmax_sample
+    from coopnav_advisor.checkpoint import CheckpointError
+    from coopnav_advisor.envs.rendering import add_render_arguments, check_render_arguments, record_panels
+
+    parser = argparse.ArgumentParser(
+        prog="coopnav-render",
+        description="Render one CoopNav episode to a GIF or MP4, with each agent's visibility "
+        "circle: a trained policy (a run directory, an actor checkpoint or 'teacher'), or random "
+        "agents without one; --with-teacher adds the teacher's panel on the same episode start.",
+    )
+    parser.add_argument("policy", nargs="?", default=None, metavar="RUN_DIR|ACTOR.pt|teacher",
+                        help="the policy to watch (default: agents acting uniformly at random)")
+    parser.add_argument("--with-teacher", action="store_true",
+                        help="two panels: the shipped teacher at full visibility beside the policy")
+    parser.add_argument("--teacher", default="teacher", metavar="ACTOR.pt",
+                        help="the teacher of --with-teacher (default: the shipped one)")
+    parser.add_argument("--deterministic", action="store_true",
+                        help="softmax actions without Gumbel noise (default: sampled, as in evaluation)")
+    add_render_arguments(parser, visibility_default=None)
+    args = parser.parse_args(argv)
+    check_render_arguments(parser, args)
+    generator = torch.Generator().manual_seed(args.seed)
+
+    def acting(actor):
+        @torch.inference_mode()
+        def policy(obs: np.ndarray) -> np.ndarray:
+            logits = actor(torch.from_numpy(np.asarray(obs, dtype=np.float32)))
+            if args.deterministic:
+                return torch.softmax(logits, -1).numpy()
+            return gumbel_softmax_sample(logits, generator=generator).numpy()
+        return policy
+
+    panels = []
+    try:
+        if args.with_teacher:
+            teacher, _ = load_policy(args.teacher)
+            panels.append(("teacher, full visibility", acting(teacher), float("inf")))
+        if args.policy is None:
+            visibility = 1.6 if args.visibility is None else args.visibility
+            panels.append((f"random, visibility {visibility:g}", None, visibility))
+        else:
+            actor, card = load_policy(args.policy)
+            config = card.get("config", {})
+            visibility = args.visibility
+            if visibility is None:
+                visibility = float(config.get("visibility", "inf"))
+            name = "teacher" if args.policy == "teacher" else config.get("method", Path(args.policy).name)
+            panels.append((f"{name}, visibility {visibility:g}", acting(actor), visibility,
+                           bool(config.get("visibility_flags", False))))
+        path, returns = record_panels(panels, args.out, seed=args.seed, fps=args.fps, N=args.N,
+                                      physics=args.physics, reward=args.reward,
+                                      max_cycles=args.max_cycles)
+    except CheckpointError as err:
+        parser.exit(2, f"coopnav-render: error: {err}\n")
+    except ValueError as err:  # a bad --N or --max-cycles, or an actor for another N
+        parser.error(str(err))
+    print(f"wrote {path} ({args.max_cycles + 1} frames, seed {args.seed})")
+    for (label, *_), episode_return in zip(panels, returns):
+        print(f"  {label}: episode return {episode_return:.2f} (reward={args.reward})")
     return 0
 
 

@@ -3,6 +3,8 @@
 Runs are found from their ``config.json`` + ``metrics.csv`` and grouped by (visibility, method);
 each group is drawn as the mean over its seeds with a band of one sample standard deviation
 (ddof = 1; no band for a single seed), and the teacher's level as a dashed line. Runs of different lengths are compared on the steps they share.
+A run that has neither ``done.json`` nor an evaluation at its configured steps (still training,
+or stopped) is unfinished: the legend names it with its last step, and the table marks it.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ class Run:
     seed: int
     steps: np.ndarray
     returns: np.ndarray
+    finished: bool = True
 
 
 @dataclass
@@ -43,6 +46,15 @@ class Group:
         shared = sorted(set.intersection(*(set(r.steps.tolist()) for r in self.runs)))
         table = np.array([[r.returns[list(r.steps).index(s)] for s in shared] for r in self.runs])
         return np.array(shared), table.mean(axis=0), sample_sd(table, axis=0)
+
+    def label(self) -> str:
+        """Legend text: method, seeds, and any unfinished run with its last step."""
+        text = f"{METHOD_LABELS.get(self.method, self.method)} (n={len(self.runs)})"
+        unfinished = [r for r in self.runs if not r.finished]
+        if unfinished:
+            text += "; unfinished: " + ", ".join(
+                f"seed {r.seed} at step {int(r.steps[-1]):,}" for r in unfinished)
+        return text
 
     def value_at(self, step: int) -> tuple[float, float] | None:
         """Mean and sample sd over runs of the last evaluation at or before ``step``."""
@@ -95,7 +107,14 @@ def _load_run(run_dir: Path) -> Run | None:
     if not rows:
         return None
     return Run(run_dir, config["method"], float(config["visibility"]), int(config.get("seed", 0)),
-               np.array([int(r["step"]) for r in rows]), np.array([float(r["return_mean"]) for r in rows]))
+               np.array([int(r["step"]) for r in rows]), np.array([float(r["return_mean"]) for r in rows]),
+               finished=_finished(run_dir, config, int(rows[-1]["step"])))
+
+
+def _finished(run_dir: Path, config: dict, last_step: int) -> bool:
+    """A run is finished when it wrote done.json, or (a copy of its small files, as committed
+    under results/) when its last evaluation reached its configured steps."""
+    return (run_dir / "done.json").is_file() or last_step >= int(config.get("steps", math.inf))
 
 
 def group_runs(runs: list[Run]) -> list[Group]:
@@ -142,7 +161,7 @@ def plot_groups(groups: list[Group], out: str | Path, teacher_return: float | No
         for group in (g for g in groups if g.visibility == vis):
             steps, mean, std = group.curve()
             color = METHOD_COLORS.get(group.method)
-            label = f"{METHOD_LABELS.get(group.method, group.method)} (n={len(group.runs)})"
+            label = group.label()
             ax.plot(steps / 1e6, mean, color=color, label=label, lw=1.8)
             ax.fill_between(steps / 1e6, mean - std, mean + std, color=color, alpha=0.18, lw=0)
         if teacher_return is not None:
@@ -167,14 +186,16 @@ def plot_groups(groups: list[Group], out: str | Path, teacher_return: float | No
 
 def summary_table(groups: list[Group], early_step: int = 200_000) -> str:
     """Per (visibility, method): seeds, final mean return, and the return at ``early_step``."""
-    lines = [f"{'visibility':>10}  {'method':<14} {'seeds':>5}  {'final':>16}  {'at %.1fM' % (early_step / 1e6):>16}  final step"]
+    lines = [f"{'visibility':>10}  {'method':<14} {'seeds':>5}  {'final':>16}  {'at %.1fM' % (early_step / 1e6):>16}  final step  unfinished"]
     for g in groups:
         final_step = min(int(r.steps[-1]) for r in g.runs)
         final = g.value_at(final_step)
         early = g.value_at(early_step)
         fmt = lambda v: "n/a" if v is None else f"{v[0]:8.1f} ± {v[1]:5.1f}"
         vis = "inf" if math.isinf(g.visibility) else f"{g.visibility:g}"
-        lines.append(f"{vis:>10}  {g.method:<14} {len(g.runs):>5}  {fmt(final):>16}  {fmt(early):>16}  {final_step}")
+        unfinished = ",".join(f"seed {r.seed}" for r in g.runs if not r.finished) or "-"
+        lines.append(f"{vis:>10}  {g.method:<14} {len(g.runs):>5}  {fmt(final):>16}  {fmt(early):>16}  "
+                     f"{final_step:>10}  {unfinished}")
     return "\n".join(lines)
 
 

@@ -139,24 +139,56 @@ def record_episode(
     ``policy`` maps observations ``(N, obs_dim)`` to actions ``(N, 5)``; ``None`` acts uniformly
     at random. The return is in the env's reward units summed over steps and agents.
     """
+    path, (total,) = record_panels([("", policy, visibility)], path, seed=seed, fps=fps, **env_kwargs)
+    return path, total
+
+
+def record_panels(
+    panels: Sequence[tuple],
+    path: str | Path,
+    seed: int = 0,
+    fps: int = 10,
+    **env_kwargs,
+) -> tuple[Path, list[float]]:
+    """The same episode start played by several policies, drawn side by side (one panel each).
+
+    ``panels`` holds ``(label, policy, visibility)`` or ``(label, policy, visibility,
+    visibility_flags)``: each policy acts on observations of its own visibility, from the same
+    initial state (the same reset seed), in its own copy of the world.
+    Teacher and student side by side show the imitation gap. Returns the path and each panel's
+    episode return.
+    """
     from coopnav_advisor.envs.core import BatchedCoopNav
 
-    core = BatchedCoopNav(num_envs=1, visibility=visibility, seed=seed, **env_kwargs)
-    rng = np.random.default_rng(seed)
-    renderer = Renderer(visibility)
-    obs, _ = core.reset(seed=seed)
-    frames = [renderer.draw(core)]
-    total = 0.0
-    done = np.array([False])
-    while not done[0]:
-        if policy is None:
-            actions = rng.uniform(0.0, 1.0, size=(1, core.N, 5))
-        else:
-            actions = np.asarray(policy(obs[0]), dtype=np.float64)[None]
-        obs, _, rewards, done, _ = core.step(actions)
-        total += float(rewards.sum())
-        frames.append(renderer.draw(core, title=f"t = {core.t}   return = {total:.1f}"))
-    return save_animation(frames, path, fps=fps), total
+    if not panels:
+        raise ValueError("panels is empty: give at least one (label, policy, visibility)")
+    worlds = []
+    for label, policy, visibility, *flags in panels:
+        core = BatchedCoopNav(num_envs=1, visibility=visibility, seed=seed,
+                              visibility_flags=bool(flags and flags[0]), **env_kwargs)
+        obs, _ = core.reset(seed=seed)
+        worlds.append({"label": label, "policy": policy, "core": core, "obs": obs, "total": 0.0,
+                       "renderer": Renderer(visibility), "rng": np.random.default_rng(seed)})
+
+    def caption(world: dict) -> str:
+        prefix = f"{world['label']}   " if world["label"] else ""
+        return f"{prefix}t = {world['core'].t}   return = {world['total']:.1f}"
+
+    frames = [np.concatenate([w["renderer"].draw(w["core"], title=caption(w)) for w in worlds], axis=1)]
+    done = False
+    while not done:
+        for world in worlds:
+            core = world["core"]
+            if world["policy"] is None:
+                actions = world["rng"].uniform(0.0, 1.0, size=(1, core.N, 5))
+            else:
+                actions = np.asarray(world["policy"](world["obs"][0]), dtype=np.float64)[None]
+            world["obs"], _, rewards, done_now, _ = core.step(actions)
+            world["total"] += float(rewards.sum())
+            done = bool(done_now[0])  # every world has the same episode length
+        frames.append(np.concatenate([w["renderer"].draw(w["core"], title=caption(w)) for w in worlds],
+                                     axis=1))
+    return save_animation(frames, path, fps=fps), [w["total"] for w in worlds]
 
 
 def visibility_arg(text: str) -> float:
@@ -170,18 +202,14 @@ def visibility_arg(text: str) -> float:
     return value
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``coopnav-render``: run one CoopNav episode with a random policy and write it as GIF/MP4."""
+def add_render_arguments(parser: argparse.ArgumentParser, visibility_default: float | None = 1.6) -> None:
+    """The flags of an episode recording (shared with ``coopnav-render``'s policy version)."""
     from coopnav_advisor.envs.core import PHYSICS, REWARDS
 
-    parser = argparse.ArgumentParser(
-        prog="coopnav-render",
-        description="Render one episode of limited-visibility CoopNav (agents act uniformly at "
-        "random) to a GIF or MP4, with each agent's visibility circle, and print its return.",
-    )
     add = parser.add_argument
-    add("--visibility", type=visibility_arg, default=1.6,
-        help="visibility radius: a positive number, or inf for full observation (default 1.6)")
+    shown = "the policy's own" if visibility_default is None else f"{visibility_default:g}"
+    add("--visibility", type=visibility_arg, default=visibility_default,
+        help=f"visibility radius: a positive number, or inf for full observation (default {shown})")
     add("--seed", type=int, default=0,
         help="seed of the episode and of the random actions (default 0)")
     add("--out", type=Path, default=Path("episode.gif"),
@@ -192,8 +220,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     add("--N", type=int, default=3, help="agents and landmarks (default 3)")
     add("--max-cycles", type=int, default=25, help="episode length in steps (default 25)")
     add("--fps", type=int, default=10, help="frames per second (default 10)")
-    args = parser.parse_args(argv)
 
+
+def check_render_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Clear errors for an output the writers cannot produce."""
     suffix = args.out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         parser.error(f"--out must end in .gif or .mp4, got {str(args.out)!r}")
@@ -204,6 +234,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error("--out .mp4 needs ffmpeg on PATH (e.g. apt-get install ffmpeg); use a .gif")
     if args.fps < 1:
         parser.error(f"--fps must be a positive integer, got {args.fps}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Random agents only: one CoopNav episode written as GIF/MP4 (``coopnav-render`` without a
+    policy does the same; this entry point stays for code that calls it)."""
+    parser = argparse.ArgumentParser(
+        prog="coopnav-render",
+        description="Render one episode of limited-visibility CoopNav (agents act uniformly at "
+        "random) to a GIF or MP4, with each agent's visibility circle, and print its return.",
+    )
+    add_render_arguments(parser)
+    args = parser.parse_args(argv)
+    check_render_arguments(parser, args)
     try:
         path, episode_return = record_episode(
             None, args.out, visibility=args.visibility, seed=args.seed, fps=args.fps,

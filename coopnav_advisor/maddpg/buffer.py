@@ -1,4 +1,4 @@
-"""A numpy ring replay buffer of multi-agent transitions, with the teacher's view of each."""
+"""A numpy ring replay buffer of multi-agent transitions, with the teacher's action probabilities."""
 
 from __future__ import annotations
 
@@ -9,13 +9,17 @@ class ReplayBuffer:
     """Fixed-capacity ring buffer; ``add`` takes a batch of transitions, ``sample`` a random batch.
 
     Fields per transition (N agents): ``obs`` and ``next_obs`` (N, obs_dim) as the student saw
-    them, ``teacher_obs`` (N, teacher_obs_dim), ``teacher_probs`` (N, 5) the teacher's action
-    probabilities at ``teacher_obs`` (computed once when the transition is collected, so no batch
-    re-queries the teacher), ``actions`` (N, 5) executed, ``reward`` (shared, scalar).
+    them, ``teacher_probs`` (N, 5) the teacher's action probabilities at its full observation
+    (computed once when the transition is collected, so no batch re-queries the teacher),
+    ``actions`` (N, 5) executed, ``reward`` (shared, scalar). The teacher's observation itself is
+    not stored: the learner never reads it (at 1e6 transitions it would be 170 MB); ``add``
+    ignores it and any other field it does not store. ``teacher_obs_dim`` is accepted, and
+    unused, so that existing calls keep working.
     """
 
-    def __init__(self, capacity: int, num_agents: int, obs_dim: int, teacher_obs_dim: int,
-                 action_dim: int = 5, seed: int | None = None) -> None:
+    def __init__(self, capacity: int, num_agents: int, obs_dim: int,
+                 teacher_obs_dim: int | None = None, action_dim: int = 5,
+                 seed: int | None = None) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         self.capacity = int(capacity)
@@ -23,7 +27,6 @@ class ReplayBuffer:
         self.fields = {
             "obs": np.zeros((capacity, n, obs_dim), np.float32),
             "next_obs": np.zeros((capacity, n, obs_dim), np.float32),
-            "teacher_obs": np.zeros((capacity, n, teacher_obs_dim), np.float32),
             "teacher_probs": np.zeros((capacity, n, action_dim), np.float32),
             "actions": np.zeros((capacity, n, action_dim), np.float32),
             "reward": np.zeros((capacity,), np.float32),

@@ -122,6 +122,7 @@ class MADDPGLearner:
         self.method = settings.method
         self.uses_rl = settings.method != "dagger"
         self.num_agents = num_agents
+        self.last_advisor_weight: torch.Tensor | None = None  # (B, N) of the last ADVISOR update
         head_aux = settings.method == "advisor" and settings.aux_policy == "head"
         self.actor = Actor(obs_dim, settings.hidden, aux_head=head_aux)
         self.actor_target = copy.deepcopy(self.actor)
@@ -258,6 +259,7 @@ class MADDPGLearner:
                     aux_logits = self.aux_actor(obs)
             aux_distance = squared_l2_distance(F.softmax(aux_logits, dim=-1), teacher_probs)
             weight = advisor_weight(aux_distance, settings.alpha, settings.advisor_threshold)
+            self.last_advisor_weight = weight  # detached; for the weight histogram
             stats["advisor_weight"] = weight.mean().item()
             stats["aux_imitation"] = aux_distance.mean().item()
         loss = self._over_agents(weight * imitation).mean()

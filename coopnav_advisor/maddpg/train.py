@@ -30,6 +30,7 @@ from coopnav_advisor.checkpoint import atomic_write_json, load_checkpoint, save_
 from coopnav_advisor.envs.core import BatchedCoopNav
 from coopnav_advisor.evaluation import evaluate
 from coopnav_advisor.maddpg.buffer import ReplayBuffer
+from coopnav_advisor.provenance import git_commit
 from coopnav_advisor.maddpg.learner import (
     METHODS,
     PROJECT_V1_SETTINGS,
@@ -213,12 +214,17 @@ def default_run_name(config: TrainConfig) -> str:
 
 
 def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: bool = False,
-          progress: bool = True) -> Path:
+          progress: bool = True, tensorboard: bool = False) -> Path:
     """Train one run and return its directory; see the module docstring for what it writes.
 
     With ``resume=True`` the run continues from ``run_dir/checkpoint.pt`` (networks, optimizers,
     counters and random states; the replay buffer is not saved and refills from new experience).
+    ``config.json`` records the git commit of the code (``git_commit``; each resume appends to
+    ``resumed_at``). ``tensorboard=True`` also writes every evaluation's metrics and ADVISOR's
+    weights (a histogram) to ``run_dir/tensorboard`` (needs the ``tensorboard`` package);
+    ``metrics.csv`` stays the record.
     """
+    writer_class = _tensorboard_writer_class() if tensorboard else None  # fails before any file
     if resume:
         if run_dir is None:
             raise ValueError("resume needs the run directory")
@@ -241,7 +247,12 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
             raise FileExistsError(
                 f"{str(run_dir)!r} already holds a run; pass --resume to continue it or choose --out"
             )
-        atomic_write_json(run_dir / "config.json", config.to_json())
+        atomic_write_json(run_dir / "config.json", {**config.to_json(), "git_commit": git_commit()})
+    else:
+        recorded = json.loads((run_dir / "config.json").read_text())
+        recorded.setdefault("resumed_at", []).append({"git_commit": git_commit()})
+        atomic_write_json(run_dir / "config.json", recorded)
+    writer = writer_class(log_dir=str(run_dir / "tensorboard")) if writer_class else None
 
     torch.manual_seed(config.seed)
     env = BatchedCoopNav(num_envs=config.num_envs, N=config.N, visibility=config.visibility,
@@ -252,7 +263,7 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
                             total_updates=config.total_updates, lr_decay=config.lr_decay,
                             lr_schedule=config.lr_schedule, total_episodes=config.total_episodes)
     buffer = ReplayBuffer(min(config.buffer_size, config.steps), config.N, env.obs_dim,
-                          env.teacher_obs_dim, seed=config.seed + 1)
+                          seed=config.seed + 1)
     mixing_rng = np.random.default_rng(config.seed + 2)
     counters = {"step": 0, "episodes": 0, "updates": 0, "wall_time": 0.0, "next_eval": 0}
     if resume:
@@ -278,6 +289,8 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
             counters["next_eval"] = counters["step"] + config.eval_every
             row = _evaluate_and_save(config, run_dir, learner, env, buffer, mixing_rng, counters,
                                      last_stats, metrics_path)
+            if writer is not None:
+                _write_tensorboard(writer, row, learner)
             if pbar is not None:
                 pbar.set_postfix(eval_return=f"{row['return_mean']:.1f}")
         if finished:
@@ -302,8 +315,33 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
         obs, teacher_obs = env.reset()
     if pbar is not None:
         pbar.close()
+    if writer is not None:
+        writer.close()
     atomic_write_json(run_dir / "done.json", {"step": counters["step"], "wall_time": counters["wall_time"]})
     return run_dir
+
+
+def _tensorboard_writer_class():
+    """torch's SummaryWriter, or a clear error naming the optional dependency."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as err:
+        raise ImportError(
+            "--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]' "
+            "(metrics.csv is written either way)"
+        ) from err
+    return SummaryWriter
+
+
+def _write_tensorboard(writer, row: dict, learner: MADDPGLearner) -> None:
+    """One evaluation's numbers as scalars, and the last update's ADVISOR weights as a histogram."""
+    step = row["step"]
+    for name, value in row.items():
+        if name != "step" and isinstance(value, (int, float)) and not isinstance(value, bool):
+            writer.add_scalar(f"coopnav/{name}", value, step)
+    if learner.last_advisor_weight is not None:
+        writer.add_histogram("coopnav/advisor_weight", learner.last_advisor_weight, step)
+    writer.flush()
 
 
 def _load_teacher_for(config: TrainConfig):
@@ -342,8 +380,8 @@ def _collect_step(config, env, learner, teacher, buffer, obs, teacher_obs, count
     next_obs, next_teacher_obs, rewards, _, _ = env.step(actions)
     # The paper's reward is shared (identical for every agent); for mpe2's per-agent reward the
     # shared critic learns the agents' mean.
-    buffer.add(obs=obs, next_obs=next_obs, teacher_obs=teacher_obs, teacher_probs=teacher_probs,
-               actions=actions, reward=rewards.mean(axis=1))
+    buffer.add(obs=obs, next_obs=next_obs, teacher_probs=teacher_probs, actions=actions,
+               reward=rewards.mean(axis=1))
     counters["step"] += config.num_envs
     return next_obs, next_teacher_obs
 
