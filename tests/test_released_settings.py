@@ -202,3 +202,28 @@ def test_project_v1_settings_reproduce_the_earlier_update() -> None:
         for a, b in zip(getattr(learner, net).parameters(), getattr(reference, net).parameters()):
             torch.testing.assert_close(a, b)
     assert json.dumps(PROJECT_V1_SETTINGS)  # plain values: they go into config.json
+
+
+def test_aux_forward_reused_by_its_update_gives_identical_results() -> None:
+    """The actor loss's forward of the auxiliary network serves its update too (one forward
+    less per ADVISOR update): bit for bit what a second forward gives."""
+    torch.manual_seed(0)
+    learner = MADDPGLearner(N, OBS, LearnerSettings(method="advisor"))
+    reference = copy.deepcopy(learner)
+    update_aux = reference._update_aux
+
+    def with_second_forward(batch):
+        reference._aux_distance = None  # drop the cached forward: aux_loss recomputes it
+        return update_aux(batch)
+
+    reference._update_aux = with_second_forward
+    for step in range(4):
+        batch, critic_batch = make_batch(step), make_batch(100 + step)
+        torch.manual_seed(step)
+        learner.update(batch, critic_batch)
+        torch.manual_seed(step)
+        reference.update(batch, critic_batch)
+    for name, tensor in learner.state_dict()["aux_actor"].items():
+        assert torch.equal(tensor, reference.state_dict()["aux_actor"][name]), name
+    for name, tensor in learner.actor.state_dict().items():
+        assert torch.equal(tensor, reference.actor.state_dict()[name]), name

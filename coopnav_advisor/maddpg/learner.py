@@ -135,6 +135,7 @@ class MADDPGLearner:
             net.requires_grad_(False)
         # ADVISOR's auxiliary imitation-only policy as its own network and optimiser (released code)
         self.aux_actor = self.aux_optim = None
+        self._aux_distance = None  # (obs, distance with graph) of the last actor loss
         if settings.method == "advisor" and settings.aux_policy == "network":
             self.aux_actor = Actor(obs_dim, settings.hidden)
             self.aux_optim = torch.optim.Adam(self.aux_actor.parameters(), lr=settings.lr, foreach=True)
@@ -254,10 +255,14 @@ class MADDPGLearner:
         if self.method == "bc_rl_static":
             weight = torch.full_like(imitation, settings.static_weight)
         else:  # advisor
-            if aux_logits is None:  # the separate auxiliary network: read only, trained apart
-                with torch.no_grad():
-                    aux_logits = self.aux_actor(obs)
-            aux_distance = squared_l2_distance(F.softmax(aux_logits, dim=-1), teacher_probs)
+            if aux_logits is None:  # the separate auxiliary network, trained apart on this batch:
+                # its forward runs once, here; the weight reads it detached, its own update
+                # (right after the actor's, parameters unchanged in between) back-propagates it
+                live = squared_l2_distance(F.softmax(self.aux_actor(obs), dim=-1), teacher_probs)
+                self._aux_distance = (obs, live)
+                aux_distance = live.detach()
+            else:
+                aux_distance = squared_l2_distance(F.softmax(aux_logits, dim=-1), teacher_probs)
             weight = advisor_weight(aux_distance, settings.alpha, settings.advisor_threshold)
             self.last_advisor_weight = weight  # detached; for the weight histogram
             stats["advisor_weight"] = weight.mean().item()
@@ -286,22 +291,24 @@ class MADDPGLearner:
         loss, stats = self.actor_loss(batch)
         self.actor_optim.zero_grad(set_to_none=True)
         loss.backward()
-        if self.uses_rl or self.settings.clip_imitation_grad:
+        if self.uses_rl or self.settings.clip_imitation_grad:  # the released DAgger does not clip
             grad_norm = nn.utils.clip_grad_norm_(self.actor.parameters(), self.settings.grad_clip,
                                                  foreach=True)
-        else:  # the released imitation update does not clip
-            grad_norm = torch.norm(torch.stack([p.grad.norm() for p in self.actor.parameters()
-                                                if p.grad is not None]))
+            stats["actor_grad_norm"] = grad_norm.item()
         self.actor_optim.step()
-        stats["actor_grad_norm"] = grad_norm.item()
         if self.aux_actor is not None:
             stats.update(self._update_aux(batch))
         return stats
 
     def aux_loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """The separate auxiliary policy's imitation loss (released: its own update, unclipped)."""
-        probs = F.softmax(self.aux_actor(batch["obs"]), dim=-1)
-        return self._over_agents(squared_l2_distance(probs, batch["teacher_probs"])).mean()
+        cached, self._aux_distance = self._aux_distance, None
+        if cached is not None and cached[0] is batch["obs"]:  # the actor loss's forward
+            distance = cached[1]
+        else:
+            probs = F.softmax(self.aux_actor(batch["obs"]), dim=-1)
+            distance = squared_l2_distance(probs, batch["teacher_probs"])
+        return self._over_agents(distance).mean()
 
     def _update_aux(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         loss = self.aux_loss(batch)
