@@ -13,11 +13,12 @@ import typing
 from pathlib import Path
 
 from coopnav_advisor.envs.rendering import visibility_arg
+from coopnav_advisor.critics import CRITICS
 from coopnav_advisor.maddpg import learner as _learner
 
 CHOICES = {
     "method": _learner.METHODS,
-    "critic": ("pic", "mlp"),
+    "critic": CRITICS,
     "pool": ("max", "mean"),
     "physics": ("mpe", "mpe2"),
     "reward": ("paper", "mpe2"),

@@ -155,3 +155,32 @@ def test_gumbel_softmax_sample_is_a_distribution_and_follows_the_logits():
     frequency = (sample.argmax(-1) == 0).float().mean().item()
     expected = np.exp(3) / (np.exp(3) + 4)
     assert abs(frequency - expected) < 0.02
+
+
+def released_graph_net(x, layers, value, n):
+    """The released critic's forward, transcribed loop by loop (agents as a Python list)."""
+    for neighbours, own in layers:
+        rows = []
+        for i in range(n):
+            others = sum(neighbours(x[:, j]) for j in range(n) if j != i) / n  # A = (1 - I) / n
+            rows.append((torch.relu(others) + torch.relu(own(x[:, i]))) / n)
+        x = torch.stack(rows, dim=1)
+    return value(x.max(dim=1).values)
+
+
+def test_released_pic_critic_matches_the_released_forward_and_is_invariant():
+    from coopnav_advisor.critics import ReleasedPICCritic, make_critic
+
+    torch.manual_seed(0)
+    critic = make_critic("pic_released", 3, 14, 5)
+    assert isinstance(critic, ReleasedPICCritic)
+    obs, act = torch.randn(16, 3, 14), torch.rand(16, 3, 5)
+    layers = [(critic.gc1.neighbours, critic.gc1.own), (critic.gc2.neighbours, critic.gc2.own)]
+    expected = released_graph_net(torch.cat([obs, act], -1), layers, critic.value, 3)
+    torch.testing.assert_close(critic(obs, act), expected, rtol=1e-5, atol=1e-6)
+    perm = torch.tensor([2, 0, 1])
+    torch.testing.assert_close(critic(obs, act), critic(obs[:, perm], act[:, perm]), rtol=1e-5, atol=1e-6)
+    # a different function from this project's PIC critic with the same layer sizes
+    assert sum(p.numel() for p in critic.parameters()) > sum(p.numel() for p in PICCritic(3, 14, 5).parameters())
+    with pytest.raises(ValueError, match="critic must be one of"):
+        make_critic("gcn", 3, 14, 5)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-__all__ = ["MLPCritic", "PICCritic", "make_critic"]
+__all__ = ["MLPCritic", "PICCritic", "ReleasedPICCritic", "make_critic"]
+CRITICS = ("pic", "mlp", "pic_released")
 
 
 class MLPCritic(nn.Module):
@@ -76,11 +77,45 @@ class PICCritic(nn.Module):
         return self.value(pooled)
 
 
+class ReleasedGraphConv(nn.Module):
+    """The graph convolution of the paper's released PIC critic, in its own form.
+
+    ``h' = (relu(A W_n h + b_n) + relu(W_o h + b_o)) / n`` with ``A = (1 - I) / n``: one linear map
+    whose outputs are averaged over the *other* agents (bias included), one applied to the agent
+    itself, each through its own ReLU, the sum divided by the number of agents.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, num_agents: int) -> None:
+        super().__init__()
+        self.num_agents = num_agents
+        self.neighbours = nn.Linear(in_dim, out_dim)
+        self.own = nn.Linear(in_dim, out_dim)
+        adjacency = (torch.ones(num_agents, num_agents) - torch.eye(num_agents)) / num_agents
+        self.register_buffer("adjacency", adjacency)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        neighbours = torch.relu(torch.matmul(self.adjacency, self.neighbours(h)))
+        return (neighbours + torch.relu(self.own(h))) / self.num_agents
+
+
+class ReleasedPICCritic(PICCritic):
+    """The paper's released PIC critic: two :class:`ReleasedGraphConv` layers, pooling over
+    agents, a linear value head (``critic="pic_released"``)."""
+
+    def __init__(self, num_agents: int, obs_dim: int, action_dim: int, hidden: int = 128,
+                 pool: str = "max") -> None:
+        super().__init__(num_agents, obs_dim, action_dim, hidden, pool)
+        self.gc1 = ReleasedGraphConv(obs_dim + action_dim, hidden, num_agents)
+        self.gc2 = ReleasedGraphConv(hidden, hidden, num_agents)
+
+
 def make_critic(kind: str, num_agents: int, obs_dim: int, action_dim: int, hidden: int = 128,
                 pool: str = "max") -> nn.Module:
-    """``kind`` "pic" or "mlp"; the one place a critic is chosen by name."""
+    """``kind`` one of :data:`CRITICS`; the one place a critic is chosen by name."""
     if kind == "pic":
         return PICCritic(num_agents, obs_dim, action_dim, hidden, pool)
+    if kind == "pic_released":
+        return ReleasedPICCritic(num_agents, obs_dim, action_dim, hidden, pool)
     if kind == "mlp":
         return MLPCritic(num_agents, obs_dim, action_dim, hidden)
-    raise ValueError(f"critic must be 'pic' or 'mlp', got {kind!r}")
+    raise ValueError(f"critic must be one of {CRITICS}, got {kind!r}")

@@ -64,7 +64,8 @@ class TrainConfig:
     method: "rl" (MADDPG), "dagger", "bc_rl_static" or "advisor".
     visibility: the student's visibility radius (> 0; ``math.inf`` for full observation).
     visibility_flags: append visible/unseen flags to the student's observation.
-    critic / pool: "pic" (graph critic, "max" or "mean" pooling) or "mlp" (MADDPG's).
+    critic / pool: "pic" (graph critic, "max" or "mean" pooling), "pic_released" (the released
+        code's graph convolution, see critics.ReleasedGraphConv) or "mlp" (MADDPG's).
     steps: environment steps (1.5M = 60000 episodes of 25 steps).
     num_envs: environments stepped at once; must divide ``update_every`` or be a multiple of it.
     update_every: environment steps per learner update (the paper: 100).
