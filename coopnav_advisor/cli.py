@@ -15,6 +15,7 @@ from pathlib import Path
 from coopnav_advisor.envs.rendering import visibility_arg
 from coopnav_advisor.critics import CRITICS
 from coopnav_advisor.maddpg import learner as _learner
+from coopnav_advisor.maddpg.train import CRITIC_BATCHES, DAGGER_MIXES, LR_SCHEDULES
 
 CHOICES = {
     "method": _learner.METHODS,
@@ -27,9 +28,9 @@ CHOICES = {
     "aux_policy": _learner.AUX_POLICIES,
     "td_actor": _learner.TD_ACTORS,
     "update_order": _learner.UPDATE_ORDERS,
-    "lr_schedule": ("linear", "half_linear"),
-    "dagger_mix": ("blend", "switch"),
-    "critic_batch": ("separate", "shared"),
+    "lr_schedule": LR_SCHEDULES,
+    "dagger_mix": DAGGER_MIXES,
+    "critic_batch": CRITIC_BATCHES,
 }
 
 

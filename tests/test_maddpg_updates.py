@@ -14,18 +14,9 @@ from coopnav_advisor.maddpg import LearnerSettings, MADDPGLearner, ReplayBuffer
 from coopnav_advisor.maddpg.learner import PROJECT_V1_SETTINGS
 from coopnav_advisor.maddpg.train import TrainConfig, _evaluate_and_save, _restore
 
-B, N, OBS = 64, 3, 14
+from batches import N, OBS, make_batch
 
-
-def make_batch(seed: int = 0) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    return {
-        "obs": torch.randn(B, N, OBS, generator=g),
-        "next_obs": torch.randn(B, N, OBS, generator=g),
-        "teacher_probs": torch.softmax(3 * torch.randn(B, N, 5, generator=g), -1),
-        "actions": torch.softmax(torch.randn(B, N, 5, generator=g), -1),
-        "reward": 10 * torch.randn(B, generator=g),
-    }
+B = 64
 
 
 def perturb(module: torch.nn.Module, seed: int, scale: float = 0.1) -> None:

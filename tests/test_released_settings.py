@@ -20,19 +20,7 @@ from coopnav_advisor.maddpg import LearnerSettings, MADDPGLearner, ReplayBuffer,
 from coopnav_advisor.maddpg.learner import PROJECT_V1_SETTINGS, soft_update
 from coopnav_advisor.maddpg.train import PROJECT_V1_CONFIG
 
-N, OBS = 3, 14
-
-
-def make_batch(seed: int = 0, batch: int = 64) -> dict[str, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    return {
-        "obs": torch.randn(batch, N, OBS, generator=g),
-        "next_obs": torch.randn(batch, N, OBS, generator=g),
-        "teacher_probs": torch.softmax(3 * torch.randn(batch, N, 5, generator=g), -1),
-        "actions": torch.softmax(torch.randn(batch, N, 5, generator=g), -1),
-        "reward": 10 * torch.randn(batch, generator=g),
-    }
-
+from batches import N, OBS, make_batch
 
 def test_defaults_are_the_released_ones_and_old_configs_keep_theirs() -> None:
     config = TrainConfig()
@@ -46,8 +34,10 @@ def test_defaults_are_the_released_ones_and_old_configs_keep_theirs() -> None:
     # a config.json written before these fields existed resumes with the choices it was trained with
     old = {k: v for k, v in TrainConfig(alpha=0.01).to_json().items() if k not in PROJECT_V1_CONFIG}
     old["alpha"] = 0.01
-    restored = TrainConfig.from_json(old)
+    restored = TrainConfig.from_run_json(old)
     assert {k: getattr(restored, k) for k in PROJECT_V1_CONFIG} == PROJECT_V1_CONFIG
+    # a partial dict read as a config (not a run's) takes today's defaults
+    assert TrainConfig.from_json({"visibility": 1.6}).imitation_reduction == "mean"
 
 
 def test_advisor_weight_uses_alpha_0_4() -> None:

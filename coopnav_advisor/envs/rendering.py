@@ -139,7 +139,9 @@ def record_episode(
     ``policy`` maps observations ``(N, obs_dim)`` to actions ``(N, 5)``; ``None`` acts uniformly
     at random. The return is in the env's reward units summed over steps and agents.
     """
-    path, (total,) = record_panels([("", policy, visibility)], path, seed=seed, fps=fps, **env_kwargs)
+    flags = env_kwargs.pop("visibility_flags", False)
+    path, (total,) = record_panels([("", policy, visibility, flags)], path, seed=seed, fps=fps,
+                                   **env_kwargs)
     return path, total
 
 

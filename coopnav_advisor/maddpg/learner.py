@@ -51,7 +51,7 @@ TD_ACTORS = ("online", "target")
 UPDATE_ORDERS = ("actor_first", "critic_first")
 
 # This project's choices before it followed the released code (runs up to the visibility-1.6
-# reproduction); a config without these fields is read with these values.
+# reproduction); TrainConfig.from_run_json fills them in for such runs.
 PROJECT_V1_SETTINGS = {
     "alpha": 0.01,
     "imitation_reduction": "sum",

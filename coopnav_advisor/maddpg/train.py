@@ -44,8 +44,9 @@ DEFAULT_LR_DECAY = {"rl": True, "dagger": True, "bc_rl_static": False, "advisor"
 LR_SCHEDULES = ("linear", "half_linear")
 DAGGER_MIXES = ("blend", "switch")
 CRITIC_BATCHES = ("separate", "shared")
-# The earlier choices of the training loop; with PROJECT_V1_SETTINGS they are what a config that
-# lacks these fields (a run from before the released settings became the defaults) is read with.
+_LEARNER = LearnerSettings()  # the learner's defaults, shared by TrainConfig's fields
+# This project's earlier choices, the learner's and the loop's: what TrainConfig.from_run_json
+# fills in for a run trained before the released settings became the defaults.
 PROJECT_V1_CONFIG = {**PROJECT_V1_SETTINGS, "lr_schedule": "half_linear", "dagger_mix": "switch",
                      "critic_batch": "shared"}
 
@@ -123,19 +124,19 @@ class TrainConfig:
     lr: float | None = None
     lr_decay: bool | None = None
     lr_schedule: str = "linear"
-    alpha: float = 0.4
-    advisor_threshold: float = 0.0
-    static_weight: float = 0.5
-    logit_penalty: float = 1e-3
-    imitation_reduction: str = "mean"
-    rl_weighting: str = "batch_mean"
-    aux_policy: str = "network"
-    update_noise: bool = False
-    td_actor: str = "online"
-    critic_target_updates: int = 2
-    update_order: str = "actor_first"
+    alpha: float = _LEARNER.alpha
+    advisor_threshold: float = _LEARNER.advisor_threshold
+    static_weight: float = _LEARNER.static_weight
+    logit_penalty: float = _LEARNER.logit_penalty
+    imitation_reduction: str = _LEARNER.imitation_reduction
+    rl_weighting: str = _LEARNER.rl_weighting
+    aux_policy: str = _LEARNER.aux_policy
+    update_noise: bool = _LEARNER.update_noise
+    td_actor: str = _LEARNER.td_actor
+    critic_target_updates: int = _LEARNER.critic_target_updates
+    update_order: str = _LEARNER.update_order
     critic_batch: str = "separate"
-    clip_imitation_grad: bool = False
+    clip_imitation_grad: bool = _LEARNER.clip_imitation_grad
     dagger_beta: float = 0.99995
     dagger_mix: str = "blend"
     teacher: str | None = None
@@ -193,12 +194,18 @@ class TrainConfig:
 
     @classmethod
     def from_json(cls, data: dict) -> "TrainConfig":
-        """Read a config.json; fields it lacks take this project's earlier values where those
-        differ from today's defaults, so that an older run resumes as it was trained."""
-        data = {**PROJECT_V1_CONFIG, **data}
+        """A config from a dict such as ``to_json`` writes; missing fields take the defaults."""
+        data = dict(data)
         data["visibility"] = float(data["visibility"])
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
+
+    @classmethod
+    def from_run_json(cls, data: dict) -> "TrainConfig":
+        """The config of an existing run: ``train`` writes every field, so a field its config.json
+        lacks did not exist when it was trained, and takes this project's value of that time
+        (:data:`PROJECT_V1_CONFIG`); an older run resumes as it was trained."""
+        return cls.from_json({**PROJECT_V1_CONFIG, **data})
 
     @property
     def total_updates(self) -> int:
@@ -235,7 +242,7 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
             raise FileNotFoundError(f"cannot resume: {str(config_path)!r} does not exist")
         if (run_dir / "done.json").exists():
             raise ValueError(f"cannot resume {str(run_dir)!r}: the run has already finished")
-        config = TrainConfig.from_json(json.loads(config_path.read_text())).resolved()
+        config = TrainConfig.from_run_json(json.loads(config_path.read_text())).resolved()
     else:
         config = config.resolved()
         run_dir = Path(run_dir) if run_dir is not None else Path("runs") / default_run_name(config)
