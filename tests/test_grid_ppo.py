@@ -12,7 +12,7 @@ from coopnav_advisor.losses import cross_entropy
 from coopnav_advisor.ppo import TrainConfig, compose_policy_loss, load_checkpoint, stage_at, train
 from coopnav_advisor.ppo.cli import config_from_args
 from coopnav_advisor.ppo.models import LSTMActorCritic, OneHotLinearActorCritic
-from coopnav_advisor.ppo.routines import METHODS, entropy, ppo_surrogate
+from coopnav_advisor.ppo.routines import METHODS, entropy, plan, ppo_surrogate, stage_index
 
 
 # ---------------------------------------------------------------- schedules --------------------
@@ -34,7 +34,7 @@ def test_schedules():
             s = stage_at(m, p)
             assert not (s.uses_rl and s.teacher_forcing > 0)
     with pytest.raises(ValueError, match="allowed: ppo, bc"):
-        stage_at("gail", 0.1)
+        stage_at("sac", 0.1)
     with pytest.raises(ValueError, match="stage_split"):
         stage_at("bc_then_ppo", 0.1, 1.0)
 
@@ -164,8 +164,9 @@ def test_onehot_linear_is_a_linear_map_of_the_onehot():
 def test_config_errors_name_the_argument():
     with pytest.raises(ValueError, match="unknown task 'lava'; allowed: poisoned_doors, lighthouse"):
         TrainConfig(task="lava").resolved()
-    with pytest.raises(ValueError, match="unknown method 'gail'; allowed: ppo, bc, dagger"):
-        TrainConfig(method="gail").resolved()
+    with pytest.raises(ValueError, match="unknown method 'sac'; allowed: " + ", ".join(METHODS) + "$"):
+        TrainConfig(method="sac").resolved()
+    assert len(METHODS) == 15
     for kwargs, name in [({"lr": -1.0}, "lr"), ({"total_steps": 0}, "total_steps"), ({"alpha": -2.0}, "alpha"),
                          ({"stage_split": 1.5}, "stage_split"), ({"num_envs": 5}, "num_minibatches"),
                          ({"view_radius": 0}, "view_radius")]:
@@ -181,8 +182,8 @@ def test_cli_maps_onto_the_config(capsys):
     assert (cfg.task, cfg.method, cfg.view_radius, cfg.expert_view_radius, cfg.lr, cfg.progress) == (
         "lighthouse", "dagger", 5, 9, 0.01, False)
     with pytest.raises(SystemExit):
-        config_from_args(["--method", "gail"])
-    assert "invalid choice: 'gail'" in capsys.readouterr().err
+        config_from_args(["--method", "sac"])
+    assert "invalid choice: 'sac'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         config_from_args(["--stage-split", "2"])
     assert "stage_split must be in (0, 1)" in capsys.readouterr().err
@@ -205,7 +206,8 @@ def test_smoke_run_writes_a_run_directory(tmp_path, task, method):
     assert config["method"] == method and config["lr"] is not None
     rows = list(csv.DictReader(open(run / "metrics.csv")))
     assert len(rows) == 10 and int(rows[-1]["step"]) == 1000
-    assert {r["stage"] for r in rows} == {stage_at(method, k / 10).loss for k in range(10)}
+    stages = plan(method, 1000, epochs=4, num_minibatches=2, steps_per_rollout=100)
+    assert [r["stage"] for r in rows] == [stages[stage_index(stages, 100 * k)[0]].label for k in range(10)]
     assert len(list(csv.DictReader(open(run / "eval.csv")))) >= 2
     card = json.loads((run / "checkpoints" / "final.json").read_text())
     assert card["format_version"] == 1 and card["metrics"]["steps"] == 1000

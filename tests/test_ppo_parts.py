@@ -275,8 +275,8 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
     restored = {}
     real_restore = ppo_module._restore
 
-    def spy_restore(run_dir, model, optimizer, rng):
-        counters = real_restore(run_dir, model, optimizer, rng)
+    def spy_restore(run_dir, model, optimizer, rng, *extras):
+        counters = real_restore(run_dir, model, optimizer, rng, *extras)
         restored["model"] = {k: v.clone() for k, v in model.state_dict().items()}
         restored["optimizer"] = copy.deepcopy(optimizer.state_dict())  # training goes on in place
         return counters

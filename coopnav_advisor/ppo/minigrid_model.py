@@ -91,13 +91,14 @@ class MiniGridActorCritic(nn.Module):
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
 
-    def _run(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        """Hidden outputs (T, B, H) from ``state``, the state zeroed at every episode start."""
+    def _run(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
+        """Hidden outputs (T, B, H) from ``state``, the state zeroed at every episode start, and the
+        last step's cell state (B, H)."""
         T, B = obs.shape[:2]
         xw = self.input_projection(obs.reshape(T * B, *obs.shape[2:])).view(T, B, -1)
         keep = (~starts).to(xw.dtype).unsqueeze(-1)
         h0, c0 = state.split(self.hidden, dim=-1)
-        return masked_lstm(xw, h0, c0, keep, self.lstm.weight_hh_l0)
+        return masked_lstm(xw, h0, c0, keep, self.lstm.weight_hh_l0, return_cell=True)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
         keep = (~starts).unsqueeze(-1).to(state.dtype)
@@ -105,5 +106,6 @@ class MiniGridActorCritic(nn.Module):
         h, c = lstm_cell(self.input_projection(obs), h, c, self.lstm.weight_hh_l0)
         return (*self.heads(h), torch.cat([h, c], dim=-1))
 
-    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
-        return self.heads(self._run(obs, starts, state))
+    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
+        h, c = self._run(obs, starts, state)
+        return (*self.heads(h), torch.cat([h[-1].detach(), c], dim=-1)) if return_state else self.heads(h)

@@ -5,8 +5,9 @@ Both models share one interface so that the PPO loop does not care which task it
 - ``initial_state(batch)`` -> recurrent state (a tensor, possibly empty);
 - ``step(obs, state, starts)`` -> ``(logits, aux_logits, value, state)`` for one time step,
   ``obs`` (B,) int64, ``starts`` (B,) bool marks the first step of an episode (state reset);
-- ``unroll(obs, starts, state)`` -> ``(logits, aux_logits, value)`` of shapes (T, B, A) and (T, B)
-  for a rollout ``obs`` (T, B) started from ``state``.
+- ``unroll(obs, starts, state, return_state=False)`` -> ``(logits, aux_logits, value)`` of shapes
+  (T, B, A) and (T, B) for a rollout ``obs`` (T, B) started from ``state``; with ``return_state``
+  also the state after the last step (detached), for a batch that continues the same streams.
 """
 
 from __future__ import annotations
@@ -93,8 +94,8 @@ class OneHotLinearActorCritic(nn.Module):
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
         return (*self.heads(obs), state)
 
-    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
-        return self.heads(obs)
+    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
+        return (*self.heads(obs), state) if return_state else self.heads(obs)
 
 
 class LSTMActorCritic(nn.Module):
@@ -128,10 +129,12 @@ class LSTMActorCritic(nn.Module):
         h, c = lstm_cell(self._gate_inputs(obs), h, c, self.cell.weight_hh)
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1), torch.cat([h, c], dim=-1)
 
-    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
+    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
         h0, c0 = state.split(self.hidden, dim=-1)
-        h = masked_lstm(self._gate_inputs(obs), h0, c0, (~starts).float().unsqueeze(-1), self.cell.weight_hh)
-        return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
+        h, c = masked_lstm(self._gate_inputs(obs), h0, c0, (~starts).float().unsqueeze(-1), self.cell.weight_hh,
+                           return_cell=True)
+        out = self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
+        return (*out, torch.cat([h[-1].detach(), c], dim=-1)) if return_state else out
 
 
 def build_model(task: str, obs_size: int, num_actions: int, head_init: str = "orthogonal") -> nn.Module:

@@ -1,8 +1,10 @@
-"""PPO with GAE, and the paper's imitation / ADVISOR routines, on the grid tasks: ``train``.
+"""PPO with GAE, and the paper's imitation / ADVISOR / demonstration routines, on the grid tasks: ``train``.
 
 One iteration is: collect a rollout (``rollout.RolloutCollector``), compute advantages
-(``rollout.gae``), update (``update.ppo_update``), log, and now and then evaluate on the fixed
-validation episodes and checkpoint. The run directory is written by ``coopnav_advisor.runs``.
+(``rollout.gae``), update (``update.ppo_update``; GAIL: ``gail.gail_update``), then the stage's
+updates on demonstration batches (``demos.demo_update``), log, and now and then evaluate on the
+fixed validation episodes and checkpoint. Which parts run is the stage's (``routines.plan``). The
+run directory is written by ``coopnav_advisor.runs``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ from coopnav_advisor import checkpoint
 from coopnav_advisor.grid import make_batched
 from coopnav_advisor.grid.lighthouse import expert_mean_episode_length
 from coopnav_advisor.ppo.config import TrainConfig
+from coopnav_advisor.ppo.demos import DemoStreams, demo_update, run_demos
+from coopnav_advisor.ppo.gail import Discriminator, RunningMeanStd, gail_update
 from coopnav_advisor.ppo.models import build_model
 from coopnav_advisor.ppo.rollout import RolloutCollector, gae, sample_actions
 from coopnav_advisor.ppo.routines import plan, stage_index
@@ -38,6 +42,7 @@ GRID_RUN_KIND = "grid_ppo_run"  # last.pt: everything a resumed run needs
 METRIC_FIELDS = [
     "step", "wall_time", "stage", "teacher_forcing", "mean_reward", "mean_episode_length", "episodes",
     "policy_loss", "value_loss", "entropy", "il_loss", "aux_loss", "advisor_weight_mean", "clip", "lr",
+    "demo_loss", "demo_weight_mean", "discriminator_loss", "gradient_penalty", "discriminator_reward",
 ]
 EVAL_FIELDS = ["step", "wall_time", "mean_return", "mean_episode_length", "success_rate"]
 #: The validation episodes' seed: the same episodes at every evaluation of every run.
@@ -136,7 +141,10 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
       ADVISOR scales it by 1 - w).
     - Routines (``method``, ``stage_split``, ``static_weight``, ``alpha``): see
       ``coopnav_advisor.ppo.routines``. Teacher forcing executes the teacher's action with the
-      stage's probability at each step.
+      stage's probability at each step. The demonstration routines read their dataset from
+      ``demos`` (default ``out_dir/demos/``, generated there if missing; ``ppo.demos``) and take
+      batches of ``num_envs // num_minibatches`` streams x ``rollout_steps`` steps; ``bc_demo``
+      collects no rollouts (its clock still advances by one rollout's steps per iteration).
     - ``early_stop`` (2D-Lighthouse by default): the run stops, in its last stage, once its last 50
       finished training episodes average within 5% of the optimal episode length.
     - Evaluation every ``eval_every`` steps and at the end, on ``eval_episodes`` fixed validation
@@ -163,14 +171,25 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     T, B = cfg.rollout_steps, cfg.num_envs
     steps_per_update = T * B
     num_updates = math.ceil(cfg.total_steps / steps_per_update)
-    stages = plan(cfg.method, cfg.total_steps, cfg.stage_split)
+    stages = plan(cfg.method, cfg.total_steps, cfg.stage_split, epochs=cfg.epochs,
+                  num_minibatches=cfg.num_minibatches, steps_per_rollout=steps_per_update)
     probe = make_batched(cfg.task, 1, **cfg.env_kwargs())
     model = build_model(cfg.task, probe.observation_size, probe.num_actions, head_init=cfg.head_init)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, eps=cfg.adam_eps)
+    extras = _Extras()
+    if any(st.demo_updates or st.discriminator_epochs for st in stages):
+        demos, demo_path = run_demos(cfg)
+        extras.demo_info = {"demos": str(demo_path), "demo_steps": len(demos), "demo_episodes": demos.card["episodes"]}
+        extras.streams = DemoStreams(demos, B // cfg.num_minibatches, T, np.random.default_rng([cfg.seed, 1]),
+                                     model.initial_state)
+    if any(st.discriminator_epochs for st in stages):
+        extras.discriminator = Discriminator(cfg.task, probe.observation_size, probe.num_actions)
+        extras.returns_rms = RunningMeanStd()
+    params = [*model.parameters(), *(extras.discriminator.parameters() if extras.discriminator else ())]
+    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
     counters = {"update": 0, "step": 0, "wall_time": 0.0, "next_eval": cfg.eval_every or math.inf,
                 "next_ckpt": cfg.checkpoint_every or math.inf, "recent_lengths": []}
     if resume:
-        counters = _restore(run, model, optimizer, rng)
+        counters = _restore(run, model, optimizer, rng, extras)
     env_seed = cfg.seed if not resume else cfg.seed * 1_000_003 + counters["step"]  # fresh episodes
     collector = RolloutCollector(make_batched(cfg.task, B, seed=env_seed, **cfg.env_kwargs()), model, rng)
     optimal_length = (expert_mean_episode_length(cfg.world_radius, cfg.view_radius, cfg.max_steps)
@@ -199,24 +218,36 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             lr = cfg.lr * (1.0 - step / cfg.total_steps) if cfg.lr_schedule == "linear" else cfg.lr
             for group in optimizer.param_groups:
                 group["lr"] = lr
-            rollout = collector.collect(T, [stage_plan.at(taken + t * B).teacher_forcing for t in range(T)])
+            rollout = (collector.collect(T, [stage_plan.at(taken + t * B).teacher_forcing for t in range(T)])
+                       if stage_plan.collects else None)
             step += steps_per_update
             stage = stage_plan.at(taken)
             # the released code decays the clip on the stage's step count after this rollout
-            clip = cfg.clip * max(0.0, 1.0 - (taken + steps_per_update) / stage_plan.steps) if cfg.clip_decay else cfg.clip
-            advantages = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value,
-                             cfg.gamma, cfg.gae_lambda)
-            stats = ppo_update(model, optimizer, rollout, advantages, stage, UpdateSettings(
-                epochs=cfg.epochs, num_minibatches=cfg.num_minibatches, clip=clip, ent_coef=cfg.ent_coef,
+            decay = cfg.clip_decay and stage_plan.clip_decay
+            clip = cfg.clip * max(0.0, 1.0 - (taken + steps_per_update) / stage_plan.steps) if decay else cfg.clip
+            settings = UpdateSettings(
+                epochs=cfg.epochs if stage_plan.epochs is None else stage_plan.epochs,
+                num_minibatches=cfg.num_minibatches, clip=clip, ent_coef=cfg.ent_coef,
                 vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, alpha=cfg.alpha,
                 static_weight=cfg.static_weight, clip_value_loss=cfg.clip_value_loss, norm_adv=cfg.norm_adv,
-                adv_norm_scope=cfg.adv_norm_scope))
+                adv_norm_scope=cfg.adv_norm_scope)
+            stats: dict[str, float] = {}
+            if stage_plan.discriminator_epochs:
+                stats.update(gail_update(model, extras.discriminator, optimizer, rollout, extras.streams, stage_plan,
+                                         settings, extras.returns_rms, cfg.gamma, cfg.gae_lambda))
+            elif stage_plan.loss != "none" and settings.epochs > 0:
+                advantages = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value,
+                                 cfg.gamma, cfg.gae_lambda)
+                stats.update(ppo_update(model, optimizer, rollout, advantages, stage, settings))
+            if stage_plan.demo_updates:
+                stats.update(demo_update(model, optimizer, extras.streams, stage_plan.demo_loss, stage_plan.demo_updates,
+                                         alpha=cfg.alpha, max_grad_norm=cfg.max_grad_norm))
             counters["update"] += 1
             counters["step"] = step
-            lengths = rollout.finished_lengths
+            lengths = rollout.finished_lengths if rollout is not None else []
             counters["recent_lengths"] = (counters["recent_lengths"] + lengths)[-EARLY_STOP_EPISODES:]
             metrics_log.write({
-                "step": step, "wall_time": round(time.time() - start_time, 2), "stage": stage.loss,
+                "step": step, "wall_time": round(time.time() - start_time, 2), "stage": stage.label,
                 "teacher_forcing": round(stage.teacher_forcing, 4),
                 "mean_reward": float(np.mean(rollout.finished_returns)) if lengths else "",
                 "mean_episode_length": float(np.mean(lengths)) if lengths else "",
@@ -234,7 +265,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                 if not finished:
                     last_eval = run_eval(step)
                     counters["wall_time"] = time.time() - start_time
-                    _save_resume_point(run, model, optimizer, rng, cfg, counters, last_eval)
+                    _save_resume_point(run, model, optimizer, rng, cfg, counters, last_eval, extras)
             if step >= counters["next_ckpt"] and not finished:
                 save_checkpoint(run.checkpoints / f"step{step}.pt", model, cfg, {"step": step, **last_eval})
                 counters["next_ckpt"] += cfg.checkpoint_every * math.ceil(
@@ -251,7 +282,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     step = counters["step"]
     summary = {"name": cfg.name, "task": cfg.task, "method": cfg.method, "seed": cfg.seed, "steps": step,
                "stopped_early": bool(stopped_early), "wall_time": round(wall, 2),
-               "steps_per_second": round(step / wall, 1), **final}
+               "steps_per_second": round(step / wall, 1), **extras.demo_info, **final}
     if cfg.task == "lighthouse":
         summary["expert_mean_episode_length"] = expert_mean_episode_length(
             cfg.world_radius, cfg.expert_view_radius, cfg.max_steps)
@@ -272,15 +303,44 @@ def resume(run_dir: str | os.PathLike, *, progress: bool = True) -> dict[str, An
     return train(config, resume=True)
 
 
-def _save_resume_point(run: RunDirectory, model, optimizer, rng, cfg, counters, last_eval) -> None:
+class _Extras:
+    """What the demonstration routines add to a run: the demonstration batches, GAIL's
+    discriminator and its returns' running variance (None when the routine has none)."""
+
+    def __init__(self) -> None:
+        self.streams: DemoStreams | None = None
+        self.discriminator: Discriminator | None = None
+        self.returns_rms: RunningMeanStd | None = None
+        self.demo_info: dict[str, Any] = {}
+
+    def state(self) -> dict[str, Any]:
+        state: dict[str, Any] = {}
+        if self.streams is not None:  # a resumed run starts a new pass over the demonstrations
+            state["demo_rng"] = self.streams.rng.bit_generator.state
+        if self.discriminator is not None:
+            state["discriminator"] = self.discriminator.state_dict()
+            state["returns_rms"] = self.returns_rms.state()
+        return state
+
+    def load(self, state: dict[str, Any]) -> None:
+        if self.streams is not None:
+            self.streams.rng.bit_generator.state = state["demo_rng"]
+            self.streams.reset()
+        if self.discriminator is not None:
+            self.discriminator.load_state_dict(state["discriminator"])
+            self.returns_rms.load(state["returns_rms"])
+
+
+def _save_resume_point(run: RunDirectory, model, optimizer, rng, cfg, counters, last_eval, extras: _Extras) -> None:
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-             "torch_rng": torch.get_rng_state(), "rng": rng.bit_generator.state, "counters": dict(counters)}
+             "torch_rng": torch.get_rng_state(), "rng": rng.bit_generator.state, "counters": dict(counters),
+             "extras": extras.state()}
     checkpoint.save_checkpoint(run.checkpoints / "last.pt", state,
                                {"kind": GRID_RUN_KIND, "config": asdict(cfg), "step": counters["step"],
                                 "metrics": last_eval})
 
 
-def _restore(run: RunDirectory, model, optimizer, rng) -> dict:
+def _restore(run: RunDirectory, model, optimizer, rng, extras: _Extras) -> dict:
     path = run.checkpoints / "last.pt"
     if not path.is_file():  # killed before its first evaluation: nothing to continue from
         raise checkpoint.CheckpointNotFoundError(
@@ -291,4 +351,5 @@ def _restore(run: RunDirectory, model, optimizer, rng) -> dict:
     optimizer.load_state_dict(tensors["optimizer"])
     torch.set_rng_state(tensors["torch_rng"])
     rng.bit_generator.state = tensors["rng"]
+    extras.load(tensors.get("extras", {}))
     return dict(tensors["counters"])

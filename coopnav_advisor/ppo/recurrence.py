@@ -61,11 +61,12 @@ class _MaskedLSTM(torch.autograd.Function):
             h, c = lstm_cell(xw[t], h, c, weight_hh, gates_out=gates[t], tanh_c_out=tanh_c[t])
             out[t] = h
         ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
-        return out
+        ctx.mark_non_differentiable(c)
+        return out, c  # the last cell state: what a following batch of the same streams starts from
 
     @staticmethod
     @once_differentiable
-    def backward(ctx, grad_out: torch.Tensor):
+    def backward(ctx, grad_out: torch.Tensor, _grad_c_last: torch.Tensor | None):
         h_prev, c_prev, gates, tanh_c, keep, weight_hh = ctx.saved_tensors
         T, B, H = h_prev.shape
         grad_gates = torch.empty_like(gates)
@@ -88,13 +89,14 @@ class _MaskedLSTM(torch.autograd.Function):
 
 
 def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
-                weight_hh: torch.Tensor) -> torch.Tensor:
+                weight_hh: torch.Tensor, return_cell: bool = False):
     """Hidden outputs (T, B, H) of an LSTM whose state is zeroed wherever ``keep`` is 0.
 
     ``xw`` (T, B, 4H): input projection plus both biases, gates in ``nn.LSTM``'s order i, f, g, o;
     ``h0``, ``c0`` (B, H): the state before step 0; ``keep`` (T, B, 1): 0 at episode starts, else 1
     (same dtype as ``xw``); ``weight_hh`` (4H, H): ``nn.LSTM.weight_hh_l0``. Differentiable in
-    ``xw``, ``h0``, ``c0`` and ``weight_hh``.
+    ``xw``, ``h0``, ``c0`` and ``weight_hh``. With ``return_cell``, also the last step's cell state
+    (B, H), without gradient (the recurrent state carried into the next batch of the same streams).
     """
     if (xw.dim() != 3 or weight_hh.dim() != 2 or xw.shape[-1] != weight_hh.shape[0]
             or weight_hh.shape[0] != 4 * weight_hh.shape[1]):
@@ -105,4 +107,5 @@ def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torc
         raise ValueError(f"h0 and c0 must be (B, H) = {(B, H)}; got {tuple(h0.shape)} and {tuple(c0.shape)}")
     if keep.shape != (T, B, 1):  # (T, B) would broadcast silently along the hidden units
         raise ValueError(f"keep must be (T, B, 1) = {(T, B, 1)}; got {tuple(keep.shape)}")
-    return _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh)
+    out, c_last = _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh)
+    return (out, c_last) if return_cell else out
