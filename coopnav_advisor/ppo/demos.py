@@ -54,7 +54,7 @@ def run_demos(cfg: TrainConfig) -> tuple[grid_demos.Demos, Path]:
         path = Path(cfg.demos)
     else:
         path = Path(cfg.out_dir) / "demos" / grid_demos.default_name(cfg.task, cfg.total_steps, DEMO_SEED, kwargs)
-    if not path.is_file():
+    if not path.with_suffix(".json").is_file():  # the card is written last: without it the dataset is unfinished
         grid_demos.save(grid_demos.generate(cfg.task, cfg.total_steps, DEMO_SEED, **kwargs), path)
     demos = grid_demos.load(path, task=cfg.task, env_kwargs=kwargs, min_steps=cfg.total_steps)
     return demos.restricted(cfg.total_steps), path

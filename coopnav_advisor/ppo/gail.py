@@ -146,8 +146,10 @@ def discriminator_loss(discriminator: Discriminator, expert: DemoBatch, obs: tor
     """BCE(D(expert), 1) + BCE(D(agent), 0) + ``PENALTY_COEF`` x gradient penalty, and its parts."""
     if expert.obs.shape != obs.shape:
         raise ValueError(f"expert batch {tuple(expert.obs.shape)} and agent minibatch {tuple(obs.shape)} must match")
-    expert_encoded = discriminator.encode(expert.obs, expert.actions, expert.starts)
-    agent_encoded = discriminator.encode(obs, actions, starts)
+    # both batches in one GRU pass, side by side (the same as two passes: each sequence is its own)
+    both = discriminator.encode(torch.cat([expert.obs, obs], 1), torch.cat([expert.actions, actions], 1),
+                                torch.cat([expert.starts, starts], 1))
+    expert_encoded, agent_encoded = both.split(obs.shape[1], dim=1)
     expert_logits = discriminator.classifier(expert_encoded).squeeze(-1)
     agent_logits = discriminator.classifier(agent_encoded).squeeze(-1)
     bce = (F.binary_cross_entropy_with_logits(expert_logits, torch.ones_like(expert_logits))

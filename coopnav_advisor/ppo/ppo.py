@@ -163,21 +163,22 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     if resume and run.exists():  # the saved config is the run's; only the machine settings are the caller's
         saved = {k: v for k, v in checkpoint.read_json(run.path / run.CONFIG).items() if k != "git_commit"}
         cfg = TrainConfig(**{**saved, "progress": cfg.progress, "torch_threads": cfg.torch_threads}).resolved()
-    run.start(asdict(cfg), resume=resume)
-    torch.set_num_threads(cfg.torch_threads)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-
     T, B = cfg.rollout_steps, cfg.num_envs
     steps_per_update = T * B
     num_updates = math.ceil(cfg.total_steps / steps_per_update)
     stages = plan(cfg.method, cfg.total_steps, cfg.stage_split, epochs=cfg.epochs,
                   num_minibatches=cfg.num_minibatches, steps_per_rollout=steps_per_update)
+    # before the run directory exists, so that a wrong dataset leaves no half-started run
+    demos, demo_path = run_demos(cfg) if any(st.demo_updates or st.discriminator_epochs for st in stages) else (None, None)
+    run.start(asdict(cfg), resume=resume)
+    torch.set_num_threads(cfg.torch_threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+
     probe = make_batched(cfg.task, 1, **cfg.env_kwargs())
     model = build_model(cfg.task, probe.observation_size, probe.num_actions, head_init=cfg.head_init)
     extras = _Extras()
-    if any(st.demo_updates or st.discriminator_epochs for st in stages):
-        demos, demo_path = run_demos(cfg)
+    if demos is not None:
         extras.demo_info = {"demos": str(demo_path), "demo_steps": len(demos), "demo_episodes": demos.card["episodes"]}
         extras.streams = DemoStreams(demos, B // cfg.num_minibatches, T, np.random.default_rng([cfg.seed, 1]),
                                      model.initial_state)
