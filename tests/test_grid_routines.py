@@ -183,6 +183,22 @@ def test_demo_streams_deal_whole_trajectories_and_carry_the_state():
         DemoStreams(d, 10, 10, np.random.default_rng(0))
 
 
+@pytest.mark.parametrize("task, obs_shape", [("poisoned_doors", ()), ("wc_corrupt", (7, 7, 3)), ("lighthouse", ())])
+def test_unroll_returns_the_state_that_stepping_reaches(task, obs_shape):
+    """What a demonstration batch hands to the next one is the recurrent state after its last step."""
+    torch.manual_seed(0)
+    model = build_model(task, 4 if task != "lighthouse" else 6400, 7 if task == "poisoned_doors" else 3)
+    obs = torch.randint(0, 4, (9, 3, *obs_shape))
+    starts = torch.rand(9, 3) < 0.2
+    state = torch.randn_like(model.initial_state(3))
+    *_, final = model.unroll(obs, starts, state, return_state=True)
+    s = state
+    for t in range(9):
+        *_, s = model.step(obs[t], s, starts[t])
+    torch.testing.assert_close(final, s, atol=1e-5, rtol=1e-5)
+    assert not final.requires_grad
+
+
 # ---- losses -----------------------------------------------------------------------------------------
 def test_advisor_demo_loss_is_weighted_ce_with_a_detached_aux_weight_and_no_rl_term():
     g = torch.Generator().manual_seed(0)

@@ -119,9 +119,10 @@ class DemoStreams:
         if index is None:
             self.reset()
             index = self._indices()
-            if index is None:
+            if index is None:  # every stream needs trajectories of its own (AllenAct asserts as much)
                 raise ValueError(f"{len(self.demos)} demonstration steps in {len(self.bounds)} trajectories cannot "
-                                 f"fill one batch of {self.streams} streams x {self.length} steps")
+                                 f"fill one batch of {self.streams} streams x {self.length} steps; the dataset is "
+                                 "the run's total_steps of trajectories: a larger budget (or fewer envs) fits")
         d = self.demos
         return DemoBatch(torch.from_numpy(d.obs[index].astype(np.int64)), torch.from_numpy(d.starts[index]),
                          torch.from_numpy(d.actions[index]), self.state)

@@ -4,7 +4,8 @@
 Discriminator (``Discriminator``): a recurrent classifier of (observation, action) sequences,
 expert (label 1) against agent (label 0). Each step's observation embedding and action embedding
 feed a GRU(256) whose state is zeroed at episode starts and starts each batch from a learned
-vector; an MLP 256 -> 128 -> tanh -> 128 -> tanh -> 1 gives the logit. Embeddings as released:
+vector (zeros at first; orthogonal GRU weights, zero biases, as AllenAct's ``RNNStateEncoder``);
+an MLP 256 -> 128 -> tanh -> 128 -> tanh -> 1 gives the logit. Embeddings as released:
 MiniGrid cells 8 per channel (7 x 7 x 24) and actions 64; PoisonedDoors observation and action
 128 each. (2D-Lighthouse has no GAIL in the released code; it gets PoisonedDoors' design.)
 
@@ -41,6 +42,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from coopnav_advisor.ppo.demos import DemoBatch, DemoStreams
+from coopnav_advisor.ppo.models import init_lstm
 from coopnav_advisor.ppo.rollout import Rollout, gae
 from coopnav_advisor.ppo.routines import StagePlan, compose_policy_loss, value_loss
 from coopnav_advisor.ppo.update import UpdateSettings, minibatch_groups, normalise
@@ -93,6 +95,7 @@ class Discriminator(nn.Module):
             obs_dim, action_dim = 128, 128
         self.action_embed = nn.Embedding(num_actions, action_dim)
         self.rnn = nn.GRUCell(obs_dim + action_dim, rnn_size)  # holds the GRU's parameters; see ``masked_gru``
+        init_lstm(self.rnn.weight_ih, self.rnn.weight_hh, self.rnn.bias_ih, self.rnn.bias_hh)  # AllenAct's RNN init
         self.start_state = nn.Parameter(torch.zeros(rnn_size))
         self.classifier = nn.Sequential(nn.Linear(rnn_size, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
                                         nn.Linear(hidden, 1))

@@ -52,7 +52,7 @@ def add_policy_heads(model: nn.Module, hidden: int, num_actions: int, head_init:
 
 
 def init_lstm(weight_ih: torch.Tensor, weight_hh: torch.Tensor, *biases: torch.Tensor) -> None:
-    """AllenAct's recurrent initialisation: orthogonal weight matrices, zero biases."""
+    """AllenAct's recurrent initialisation (LSTM or GRU): orthogonal weight matrices, zero biases."""
     with torch.no_grad():
         nn.init.orthogonal_(weight_ih)
         nn.init.orthogonal_(weight_hh)

@@ -62,6 +62,22 @@ and in the imitation stage of ``dagger_then_advisor`` and ``bc_tf1_then_advisor`
 ``AdvisorImitationStage``: main and auxiliary CE), so that it is ready when ADVISOR starts; in
 ``advisor_demo_ppo`` it learns on the demonstrations only. The critic is trained (value loss)
 whenever the on-policy loss has an RL term.
+
+Where the demonstration routines differ from the released code (``minigrid_and_pd_experiments/``
+``pure_offpolicy.py``, ``ppo_with_offpolicy.py``, ``ppo_with_offpolicy_advisor.py``, ``gail.py``):
+
+- ``bc_demo`` collects no rollouts; the released code collects them (the student acting) only to
+  count steps, and never learns from them.
+- Demonstration batches: each pass deals the trajectories in a uniformly shuffled order. The
+  released MiniGrid iterator cycles each stream through 8 index ranges of the dataset (it sorts
+  trajectories by ``len`` of their 4-tuple, which is 4 for all), each shuffled; PoisonedDoors'
+  draws fresh random doors from numpy's unseeded global generator at each pass, where here one
+  seeded dataset is reshuffled.
+- An odd ``epochs`` gives ``max(1, epochs // 2)`` PPO epochs next to demonstrations (the released
+  code asserts an even count); GAIL's warm-up is capped at a tenth of a budget shorter than 100
+  rollouts (the released code asserts it).
+- 2D-Lighthouse has no demonstration routines in the released code; they run there as on the
+  other tasks (GAIL with PoisonedDoors' discriminator design).
 """
 
 from __future__ import annotations
