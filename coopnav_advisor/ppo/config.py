@@ -74,7 +74,7 @@ class TrainConfig:
     repeat_failed_for: Optional[int] = None  # crossing: replay failed layouts for this many steps; None: task's
     lights_out: str = "zeros"  # switch tasks: zeros (released) or distinct codes (appendix A.8)
     # demonstration routines (bc_demo, bc_demo_ppo, advisor_demo_ppo, gail)
-    demos: Optional[str] = None  # dataset .npz (coopnav_advisor.grid.demos); None: <out_dir>/demos/..., made if missing
+    demos: Optional[str] = None  # dataset .npz (coopnav_advisor.grid.demos), made there if missing; None: <out_dir>/demos/<name>
     # evaluation, outputs, machine
     eval_every: Optional[int] = None  # steps between evaluations (0: only at the end); None: the task's
     eval_episodes: Optional[int] = None  # fixed validation episodes per evaluation; None: the task's

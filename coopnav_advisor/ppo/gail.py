@@ -200,9 +200,8 @@ def gail_update(model: nn.Module, discriminator: Discriminator, optimizer: torch
     params = [*model.parameters(), *discriminator.parameters()]
     sums: dict[str, float] = {}
     counts: dict[str, int] = {}
-    T, B = rollout.shape
     for epoch in range(max(ppo_epochs, stage.discriminator_epochs)):
-        for mb in minibatch_groups(B, s.num_minibatches):
+        for mb in minibatch_groups(rollout.shape[1], s.num_minibatches):
             loss, stats = 0.0, {}
             if epoch < stage.discriminator_epochs:
                 d_loss, d_stats = discriminator_loss(discriminator, expert.next_batch(), rollout.obs[:, mb],
