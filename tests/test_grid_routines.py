@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from coopnav_advisor import checkpoint
-from coopnav_advisor.grid import TASKS, demos
+from coopnav_advisor.grid import TASKS, demos, make_batched
 from coopnav_advisor.losses import cross_entropy
 from coopnav_advisor.ppo import TrainConfig, resume, train
 from coopnav_advisor.ppo import demos as demos_module
@@ -21,11 +21,11 @@ from coopnav_advisor.ppo import gail as gail_module
 from coopnav_advisor.ppo import ppo as ppo_module
 from coopnav_advisor.ppo import update as update_module
 from coopnav_advisor.ppo.cli import config_from_args
-from coopnav_advisor.ppo.demos import DemoBatch, DemoStreams, demo_update
+from coopnav_advisor.ppo.demos import DemoStreams, demo_update
 from coopnav_advisor.ppo.gail import Discriminator, RunningMeanStd, gail_rewards, gradient_penalty, masked_gru
 from coopnav_advisor.ppo.models import build_model
 from coopnav_advisor.ppo.rollout import RolloutCollector
-from coopnav_advisor.ppo.routines import METHODS, compose_demo_loss, plan, stage_index
+from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, compose_demo_loss, plan, stage_index
 
 NEW = ("bc_tf1_then_ppo", "bc_demo", "bc_demo_ppo", "gail", "bc_tf1_then_advisor", "advisor_demo_ppo")
 
@@ -69,9 +69,11 @@ def test_schedules_of_the_new_routines():
     assert [s.label for s in plan("gail", total)] == ["discriminator", "gail"]
     assert [plan(m, total)[0].label for m in ("bc_demo", "bc_demo_ppo", "advisor_demo_ppo")] == [
         "demo_il", "rl+demo_il", "rl+demo_advisor"]
-    # no other routine touches demonstrations
-    for m in set(METHODS) - {"bc_demo", "bc_demo_ppo", "advisor_demo_ppo", "gail"}:
-        assert all(s.demo_updates == 0 and s.discriminator_epochs == 0 and s.reward == "env" for s in plan(m, total))
+    # exactly the demonstration routines touch demonstrations
+    uses_demos = {m for m in METHODS if any(s.demo_updates or s.discriminator_epochs for s in plan(m, total))}
+    assert uses_demos == set(DEMO_METHODS) == {"bc_demo", "bc_demo_ppo", "advisor_demo_ppo", "gail"}
+    for m in set(METHODS) - uses_demos:
+        assert all(s.reward == "env" and s.collects for s in plan(m, total))
 
 
 def test_every_grid_task_accepts_all_fifteen_routines(capsys):
@@ -301,8 +303,6 @@ def _gail_rollout(tmp_path):
     model = build_model("poisoned_doors", 4, 7)
     disc = Discriminator("poisoned_doors", 4, 7)
     optimizer = torch.optim.Adam([*model.parameters(), *disc.parameters()], lr=1e-3)
-    from coopnav_advisor.grid import make_batched
-
     collector = RolloutCollector(make_batched("poisoned_doors", 4, seed=0), model, np.random.default_rng(0))
     rollout = collector.collect(25, [0.0] * 25)
     return cfg, d, model, disc, optimizer, rollout
