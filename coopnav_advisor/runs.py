@@ -11,31 +11,17 @@ resume, rows logged after the last checkpoint are dropped so that none is writte
 from __future__ import annotations
 
 import csv
-import subprocess
 from pathlib import Path
 from typing import Any, Iterable
 
-from coopnav_advisor.checkpoint import atomic_write_json
+from coopnav_advisor.checkpoint import atomic_write_json, read_json
+from coopnav_advisor.provenance import git_commit
 
 __all__ = ["RunDirectory", "RunExistsError", "git_commit"]
 
 
 class RunExistsError(FileExistsError):
     """The run directory already holds a run (pass resume to continue it, or choose another)."""
-
-
-def git_commit() -> str | None:
-    """The commit of the checkout this library runs from (with ``+dirty`` for local changes), or
-    None outside a git checkout."""
-    here = Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                                timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return commit + ("+dirty" if dirty else "")
 
 
 class CsvLog:
@@ -59,12 +45,17 @@ class CsvLog:
 
 
 class RunDirectory:
-    """The files of one run under ``path``; see the module docstring."""
+    """The files of one run under ``path``; see the module docstring.
+
+    ``finished`` names the file that marks the run finished: ``summary.json`` (grid runs) or
+    ``done.json`` (CoopNav runs).
+    """
 
     CONFIG, SUMMARY = "config.json", "summary.json"
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, finished: str = SUMMARY) -> None:
         self.path = Path(path)
+        self.finished = finished
 
     @property
     def checkpoints(self) -> Path:
@@ -74,18 +65,30 @@ class RunDirectory:
         return (self.path / self.CONFIG).is_file()
 
     def is_finished(self) -> bool:
-        return (self.path / self.SUMMARY).is_file()
+        return (self.path / self.finished).is_file()
+
+    def read_config(self) -> dict[str, Any]:
+        """The recorded config, without the provenance fields this writer adds."""
+        return {k: v for k, v in read_json(self.path / self.CONFIG).items() if k not in ("git_commit", "resumed_at")}
+
+    def check_resumable(self) -> None:
+        if not self.exists():
+            raise FileNotFoundError(f"cannot resume: {str(self.path / self.CONFIG)!r} does not exist")
+        if self.is_finished():
+            raise ValueError(f"cannot resume {str(self.path)!r}: the run has already finished")
 
     def start(self, config: dict[str, Any], *, resume: bool) -> None:
-        """Create the directory and write ``config.json``; refuse to overwrite a run unless ``resume``."""
+        """Create the directory and write ``config.json``; refuse to overwrite a run unless ``resume``
+        (then the resume is recorded in ``config.json``: ``resumed_at``, with the commit)."""
         if resume:
-            if not self.exists():
-                raise FileNotFoundError(f"cannot resume: {str(self.path / self.CONFIG)!r} does not exist")
-            if self.is_finished():
-                raise ValueError(f"cannot resume {str(self.path)!r}: the run has already finished")
+            self.check_resumable()
+            recorded = read_json(self.path / self.CONFIG)
+            recorded.setdefault("resumed_at", []).append({"git_commit": git_commit()})
+            atomic_write_json(self.path / self.CONFIG, recorded)
             return
         if self.exists():
-            raise RunExistsError(f"{str(self.path)!r} already holds a run; resume it or choose another name")
+            raise RunExistsError(f"{str(self.path)!r} already holds a run; resume it (--resume) or choose another "
+                                 "directory")
         self.checkpoints.mkdir(parents=True, exist_ok=True)
         atomic_write_json(self.path / self.CONFIG, {**config, "git_commit": git_commit()})
 

@@ -12,7 +12,8 @@ import torch.nn.functional as F
 
 from coopnav_advisor.maddpg import LearnerSettings, MADDPGLearner, ReplayBuffer
 from coopnav_advisor.maddpg.learner import PROJECT_V1_SETTINGS
-from coopnav_advisor.maddpg.train import TrainConfig, _evaluate_and_save, _restore
+from coopnav_advisor.maddpg.train import METRIC_FIELDS, TrainConfig, _evaluate_and_save, _restore
+from coopnav_advisor.runs import RunDirectory
 
 from batches import N, OBS, make_batch
 
@@ -238,7 +239,8 @@ def test_resume_restores_every_network_and_optimiser_tensor(tmp_path, method: st
         learner.update(make_batch(step))
     env.reset()
     counters = {"step": 1000, "episodes": 40, "updates": 5, "wall_time": 1.5, "next_eval": 1500}
-    _evaluate_and_save(config, tmp_path, learner, env, buffer, rng, counters, {}, tmp_path / "metrics.csv")
+    _evaluate_and_save(config, tmp_path, learner, env, buffer, rng, counters, {},
+                       RunDirectory(tmp_path).log("metrics.csv", METRIC_FIELDS))
     saved_state = learner.state_dict()
     saved_rngs = (env.np_random.bit_generator.state, rng.bit_generator.state, buffer.rng.bit_generator.state)
 

@@ -13,9 +13,7 @@ evaluation), ``actor.pt``/``.json`` (the acting policy at the last evaluation),
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -26,11 +24,10 @@ import torch
 import torch.nn.functional as F
 
 from coopnav_advisor.actors import RUN_KIND, gumbel_softmax_sample, save_actor
-from coopnav_advisor.checkpoint import atomic_write_json, load_checkpoint, save_checkpoint
+from coopnav_advisor.checkpoint import load_checkpoint, read_json, save_checkpoint
 from coopnav_advisor.envs.core import BatchedCoopNav
 from coopnav_advisor.evaluation import evaluate
 from coopnav_advisor.maddpg.buffer import ReplayBuffer
-from coopnav_advisor.provenance import git_commit
 from coopnav_advisor.maddpg.learner import (
     METHODS,
     PROJECT_V1_SETTINGS,
@@ -38,6 +35,7 @@ from coopnav_advisor.maddpg.learner import (
     LearnerSettings,
     MADDPGLearner,
 )
+from coopnav_advisor.runs import CsvLog, RunDirectory
 
 DEFAULT_LR = {"rl": 1e-2, "dagger": 1e-2, "bc_rl_static": 5e-3, "advisor": 5e-3}
 DEFAULT_LR_DECAY = {"rl": True, "dagger": True, "bc_rl_static": False, "advisor": False}
@@ -50,6 +48,7 @@ _LEARNER = LearnerSettings()  # the learner's defaults, shared by TrainConfig's 
 PROJECT_V1_CONFIG = {**PROJECT_V1_SETTINGS, "lr_schedule": "half_linear", "dagger_mix": "switch",
                      "critic_batch": "shared"}
 
+DONE = "done.json"  # marks a finished CoopNav run
 METRIC_FIELDS = [
     "step", "episodes", "updates", "wall_time", "return_mean", "return_std", "mpe2_return",
     "collisions", "covered", "critic_loss", "actor_loss", "imitation", "advisor_weight", "q",
@@ -236,30 +235,18 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
     if resume:
         if run_dir is None:
             raise ValueError("resume needs the run directory")
-        run_dir = Path(run_dir)
-        config_path = run_dir / "config.json"
-        if not config_path.is_file():
-            raise FileNotFoundError(f"cannot resume: {str(config_path)!r} does not exist")
-        if (run_dir / "done.json").exists():
-            raise ValueError(f"cannot resume {str(run_dir)!r}: the run has already finished")
-        config = TrainConfig.from_run_json(json.loads(config_path.read_text())).resolved()
+        run = RunDirectory(run_dir, finished=DONE)
+        run.check_resumable()
+        config = TrainConfig.from_run_json(read_json(run.path / run.CONFIG)).resolved()
     else:
         config = config.resolved()
-        run_dir = Path(run_dir) if run_dir is not None else Path("runs") / default_run_name(config)
+        run = RunDirectory(Path(run_dir) if run_dir is not None else Path("runs") / default_run_name(config),
+                           finished=DONE)
+    run_dir = run.path
     torch.set_num_threads(config.torch_threads)
 
     teacher = _load_teacher_for(config)  # before anything is written: a bad teacher leaves no run dir
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not resume:
-        if (run_dir / "metrics.csv").exists():
-            raise FileExistsError(
-                f"{str(run_dir)!r} already holds a run; pass --resume to continue it or choose --out"
-            )
-        atomic_write_json(run_dir / "config.json", {**config.to_json(), "git_commit": git_commit()})
-    else:
-        recorded = json.loads((run_dir / "config.json").read_text())
-        recorded.setdefault("resumed_at", []).append({"git_commit": git_commit()})
-        atomic_write_json(run_dir / "config.json", recorded)
+    run.start(config.to_json(), resume=resume)
     writer = writer_class(log_dir=str(run_dir / "tensorboard")) if writer_class else None
 
     torch.manual_seed(config.seed)
@@ -287,7 +274,7 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
     started = time.perf_counter() - counters["wall_time"]
     update_credit = 0.0
     last_stats: dict[str, float] = {}
-    metrics_path = run_dir / "metrics.csv"
+    metrics_log = run.log("metrics.csv", METRIC_FIELDS, keep_until_step=counters["step"] if resume else None)
 
     obs, teacher_obs = env.reset()
     while True:
@@ -296,7 +283,7 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
             counters["wall_time"] = time.perf_counter() - started
             counters["next_eval"] = counters["step"] + config.eval_every
             row = _evaluate_and_save(config, run_dir, learner, env, buffer, mixing_rng, counters,
-                                     last_stats, metrics_path)
+                                     last_stats, metrics_log)
             if writer is not None:
                 _write_tensorboard(writer, row, learner)
             if pbar is not None:
@@ -325,7 +312,8 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
         pbar.close()
     if writer is not None:
         writer.close()
-    atomic_write_json(run_dir / "done.json", {"step": counters["step"], "wall_time": counters["wall_time"]})
+    metrics_log.close()
+    run.write_json(DONE, {"step": counters["step"], "wall_time": counters["wall_time"]})
     return run_dir
 
 
@@ -399,7 +387,7 @@ def _to_tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 
 def _evaluate_and_save(config, run_dir, learner, env, buffer, mixing_rng, counters, last_stats,
-                       metrics_path) -> dict:
+                       metrics_log: CsvLog) -> dict:
     result = evaluate(learner.actor, config.visibility, episodes=config.eval_episodes,
                       seed=config.eval_seed, N=config.N, max_cycles=config.max_cycles,
                       physics=config.physics, visibility_flags=config.visibility_flags)
@@ -411,13 +399,7 @@ def _evaluate_and_save(config, run_dir, learner, env, buffer, mixing_rng, counte
         **{k: last_stats.get(k, "") for k in ("critic_loss", "actor_loss", "imitation", "advisor_weight", "q")},
         "beta": dagger_beta(config, counters["episodes"]), "lr": learner.lr,
     }
-    new_file = not metrics_path.exists()
-    with open(metrics_path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS)
-        if new_file:
-            writer.writeheader()
-        writer.writerow(row)
-        f.flush()
+    metrics_log.write(row)
     card = {"config": config.to_json(), "step": counters["step"], "evaluation": result}
     save_actor(run_dir / "actor.pt", learner.actor, card)
     state = {

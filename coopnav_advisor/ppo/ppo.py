@@ -161,8 +161,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     cfg = config.resolved()
     run = RunDirectory(Path(cfg.out_dir) / cfg.name)
     if resume and run.exists():  # the saved config is the run's; only the machine settings are the caller's
-        saved = {k: v for k, v in checkpoint.read_json(run.path / run.CONFIG).items() if k != "git_commit"}
-        cfg = TrainConfig(**{**saved, "progress": cfg.progress, "torch_threads": cfg.torch_threads}).resolved()
+        cfg = TrainConfig(**{**run.read_config(), "progress": cfg.progress, "torch_threads": cfg.torch_threads}).resolved()
     T, B = cfg.rollout_steps, cfg.num_envs
     steps_per_update = T * B
     num_updates = math.ceil(cfg.total_steps / steps_per_update)
@@ -297,10 +296,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
 def resume(run_dir: str | os.PathLike, *, progress: bool = True) -> dict[str, Any]:
     """Continue the killed run in ``run_dir`` from its last evaluation (``advisor-grid-train --resume``)."""
     run = RunDirectory(run_dir)
-    if not run.exists():
-        raise FileNotFoundError(f"cannot resume: {str(run.path / run.CONFIG)!r} does not exist")
-    saved = {k: v for k, v in checkpoint.read_json(run.path / run.CONFIG).items() if k != "git_commit"}
-    config = TrainConfig(**{**saved, "out_dir": str(run.path.parent), "name": run.path.name, "progress": progress})
+    run.check_resumable()
+    config = TrainConfig(**{**run.read_config(), "out_dir": str(run.path.parent), "name": run.path.name, "progress": progress})
     return train(config, resume=True)
 
 
