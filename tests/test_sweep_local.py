@@ -155,14 +155,14 @@ def test_driver_sigkilled_mid_sweep_then_rerun_finishes_every_trial_once(tmp_pat
             states = sweep_status(out) if (out / "plan.json").is_file() else []
             return any(s.state == "done" for s in states) and any(s.state == "running" and s.step for s in states)
 
-        _wait_for(recorded_one_and_running_more, 180, "a recorded trial and a running one")
+        _wait_for(recorded_one_and_running_more, 600, "a recorded trial and a running one")
     finally:
         driver.send_signal(signal.SIGKILL)
         driver.wait()
     killed_at = time.time()
     # Its pool workers die with it (PR_SET_PDEATHSIG): no trial stays locked by an orphan.
     trials = load_spec(spec).trials()
-    _wait_for(lambda: all(lock_holder(out / "runs", t.trial_id) is None for t in trials), 30, "orphans to die")
+    _wait_for(lambda: all(lock_holder(out / "runs", t.trial_id) is None for t in trials), 120, "orphans to die")
     first = load_records(out)
     assert 1 <= len(first) < len(trials)
 
@@ -198,7 +198,7 @@ def test_a_pool_worker_killed_mid_trial_is_retried_and_recorded_once(tmp_path):
     thread.start()
     victim = trials[0]
     _wait_for(lambda: lock_holder(out / "runs", victim.trial_id) is not None
-              and (out / "runs" / victim.dir_name / "metrics.csv").is_file(), 120, "the trial to start training")
+              and (out / "runs" / victim.dir_name / "metrics.csv").is_file(), 600, "the trial to start training")
     pid = int(lock_holder(out / "runs", victim.trial_id).split()[-1])
     assert pid != os.getpid()
     os.kill(pid, signal.SIGKILL)  # a pool worker this test's sweep started

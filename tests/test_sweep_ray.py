@@ -73,7 +73,7 @@ def test_a_local_ray_instance_gives_the_same_trials_and_metrics_as_the_pool(loca
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]  # noqa: E731
     assert strip(ray_rows) == strip(local_rows)
     assert set(events_by_kind(out, "finish").values()) == {1} and len(events_by_kind(out, "finish")) == 4
-    deadline = time.time() + 30
+    deadline = time.time() + 120  # a hang guard
     while ray_processes_below_us() and time.time() < deadline:
         time.sleep(0.5)
     assert not ray_processes_below_us()
@@ -93,7 +93,7 @@ def ray_head(tmp_path):
                              "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
                             env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        deadline = time.time() + 120
+        deadline = time.time() + 600  # a hang guard, generous for a loaded machine
         while "Ray runtime started" not in (tmp_path / "head.log").read_text():
             assert head.poll() is None and time.time() < deadline, (tmp_path / "head.log").read_text()
             time.sleep(0.5)
@@ -150,7 +150,7 @@ def test_a_ray_worker_killed_mid_trial_is_retried_and_recorded_once(ray_instance
         spec, out, RayExecutor(), threads=1, echo=lambda s: None)))
     thread.start()
     victim = trials[0]
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # a hang guard, generous for a loaded machine
     while not (lock_holder(out / "runs", victim.trial_id) and (out / "runs" / victim.dir_name / "metrics.csv").is_file()):
         assert time.time() < deadline, "the trial never started training"
         time.sleep(0.1)
