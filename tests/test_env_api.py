@@ -125,10 +125,8 @@ def test_paper_reward_is_shared_and_counts_self_collisions() -> None:
 
 
 def test_registry_make() -> None:
-    import pettingzoo
+    import pettingzoo  # the test extra pins a PettingZoo with a registry (>= 1.25)
 
-    if not hasattr(pettingzoo, "make"):
-        pytest.skip("this PettingZoo has no registry")
     import coopnav_advisor.envs  # noqa: F401  (registers on import)
 
     par = pettingzoo.make("parallel", "coopnav_advisor/CoopNav-v0", visibility=1.6, N=4)

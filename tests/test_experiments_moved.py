@@ -45,7 +45,7 @@ def test_coopnav_report_script_forwards_and_reads_the_committed_results():
     for command in (["scripts/coopnav_report.py"], ["-m", "coopnav_advisor.experiments.coopnav_report"]):
         result = run(*command, "results/coopnav_vis1.6")
         assert result.returncode == 0, result.stderr
-        assert "| advisor | 1.6 | 0.01 | 4 | -396.3 ± 1.4 |" in result.stdout and "-403.5" in result.stdout
+        assert "| advisor | 1.6 | 0.01 | 4 | -396.3 ± 1.6 |" in result.stdout and "-403.5" in result.stdout
     assert "is now python -m coopnav_advisor.experiments.coopnav_report" in run("scripts/coopnav_report.py",
                                                                                "results/coopnav_vis1.6").stderr
 

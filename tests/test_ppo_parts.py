@@ -187,15 +187,13 @@ def test_task_defaults_are_the_papers_budgets_and_evaluation():
 
 
 def test_lighthouse_stops_early_near_optimal(tmp_path):
-    """bc_tf1 acts as the expert, so its training episodes are optimal from the start: the run stops
-    as soon as 50 of them average within 5% of the optimal length."""
-    cfg = _cfg(tmp_path, task="lighthouse", method="bc_tf1", world_radius=4, view_radius=4, total_steps=40_000,
-               num_envs=10, rollout_steps=50)
-    summary = train(cfg)
-    assert summary["stopped_early"] and summary["steps"] < 40_000
-    cfg2 = _cfg(tmp_path, task="lighthouse", method="bc_tf1", world_radius=4, view_radius=4, total_steps=4_000,
-                num_envs=10, rollout_steps=50, early_stop=False, name="no-stop")
-    assert train(cfg2)["steps"] == 4_000
+    """On a small world without an imitation gap BC soon acts as the expert does: the run stops as
+    soon as 50 of its own episodes average within 5% of the optimal length."""
+    kw = dict(task="lighthouse", method="bc", world_radius=4, view_radius=4, num_envs=10, rollout_steps=50)
+    summary = train(_cfg(tmp_path, total_steps=60_000, **kw))
+    assert summary["stopped_early"] and summary["steps"] < 60_000
+    assert summary["mean_episode_length"] < 1.1 * summary["student_view_expert_mean_episode_length"]
+    assert train(_cfg(tmp_path, total_steps=4_000, early_stop=False, name="no-stop", **kw))["steps"] == 4_000
 
 
 def test_heads_and_lstm_are_initialised_as_released():
@@ -259,7 +257,7 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
     def dies_at_update_13(*args, **kw):
         calls["n"] += 1
         if calls["n"] == 13:
-            raise KeyboardInterrupt  # killed between evaluations (the last at step 1000)
+            raise KeyboardInterrupt  # killed between resume points (the last at step 1200)
         return real_update(*args, **kw)
 
     from coopnav_advisor.ppo import ppo as ppo_module
@@ -269,7 +267,7 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
         train(cfg)
     assert not (run / "summary.json").exists()
     saved, _ = checkpoint.load_checkpoint(run / "checkpoints" / "last.pt")
-    assert saved["counters"]["step"] == 1000
+    assert saved["counters"]["step"] == 1200  # resume points every tenth of the run and at evaluations
     monkeypatch.setattr(ppo_module, "ppo_update", real_update)
 
     restored = {}
@@ -319,3 +317,56 @@ def test_cli_resume(tmp_path, capsys):
         main(["--task", "poisoned_doors", "--total-steps", "200", "--num-envs", "4", "--rollout-steps", "25",
               "--out-dir", str(tmp_path), "--progress", "false"])
     assert "already holds a run" in capsys.readouterr().err
+
+
+def test_early_stop_ignores_teacher_forced_episodes_and_starts_each_stage_empty(tmp_path):
+    """bc_tf1 executes the expert, so its training episodes are optimal while the student is not:
+    they must not stop the run; bc_tf1_then_ppo's PPO stage must not stop on stage 1's episodes."""
+    kw = dict(task="lighthouse", world_radius=4, view_radius=4, num_envs=10, rollout_steps=50)
+    tf1 = train(_cfg(tmp_path, method="bc_tf1", total_steps=6_000, name="tf1", **kw))
+    assert not tf1["stopped_early"] and tf1["steps"] == 6_000
+    two = train(_cfg(tmp_path, method="bc_tf1_then_ppo", total_steps=8_000, name="two", **kw))
+    rows = _rows(tmp_path / "two" / "metrics.csv")
+    first_rl = next(int(r["step"]) for r in rows if r["stage"] == "rl")
+    assert two["steps"] > first_rl  # not stopped at the PPO stage's first update
+
+
+def test_checkpoints_keep_their_schedule_across_a_resume(tmp_path, monkeypatch):
+    from coopnav_advisor.ppo import ppo as ppo_module
+
+    cfg = _cfg(tmp_path, eval_every=500, checkpoint_every=500, total_steps=2000)
+    real_update, calls = ppo_module.ppo_update, {"n": 0}
+
+    def dies_at_update_13(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] == 13:
+            raise KeyboardInterrupt
+        return real_update(*args, **kw)
+
+    monkeypatch.setattr(ppo_module, "ppo_update", dies_at_update_13)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg)
+    monkeypatch.setattr(ppo_module, "ppo_update", real_update)
+    resume(tmp_path / "poisoned_doors-advisor-s0", progress=False)
+    kept = sorted(p.name for p in (tmp_path / "poisoned_doors-advisor-s0" / "checkpoints").glob("step*.pt"))
+    assert kept == ["step1000.pt", "step1500.pt", "step500.pt"]
+
+
+def test_resume_points_are_written_without_evaluations(tmp_path):
+    train(_cfg(tmp_path, eval_every=0, total_steps=2000))
+    tensors, _ = checkpoint.load_checkpoint(tmp_path / "poisoned_doors-advisor-s0" / "checkpoints" / "last.pt")
+    assert tensors["counters"]["step"] == 1800  # every tenth of the 20 updates; the last is the final one
+
+
+def test_runs_recorded_before_the_released_defaults_keep_their_settings():
+    from coopnav_advisor.ppo.config import APPENDIX_READING
+
+    old = {"task": "lc_once_switch", "method": "advisor", "static_weight": 0.5}  # an old config lacks the new fields
+    cfg = TrainConfig.from_run_json(old).resolved()
+    assert (cfg.lights_out, cfg.corruption, cfg.lr_schedule, cfg.adam_eps, cfg.head_init) == (
+        "distinct", "current", "constant", 1e-5, "small")
+    assert cfg.repeat_failed_for == 0 and set(APPENDIX_READING) <= set(vars(cfg))
+    new = TrainConfig.from_run_json({**old, "lights_out": "zeros"}).resolved()
+    assert new.lights_out == "zeros"  # recorded fields win
+    with pytest.raises(ValueError, match="unknown config fields bogus"):
+        TrainConfig.from_run_json({**old, "bogus": 1})

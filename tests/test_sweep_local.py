@@ -227,3 +227,11 @@ def test_cli_dry_run_and_errors(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(["run", str(spec)])
     assert "the following arguments are required: --out" in capsys.readouterr().err
+
+
+def test_only_a_last_line_cut_short_is_forgiven(tmp_path):
+    from coopnav_advisor.experiments.executors import parse_jsonl
+
+    assert parse_jsonl('{"a": 1}\n{"b": 2', tmp_path / "f") == [{"a": 1}]
+    with pytest.raises(ValueError, match="line 1 is not valid JSON"):
+        parse_jsonl('{"a": 1\n{"b": 2}\n', tmp_path / "f")

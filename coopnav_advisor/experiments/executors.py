@@ -76,15 +76,24 @@ def _log_event(runs_root: Path, event: str, trial: Trial, **extra: Any) -> None:
         f.write(line + "\n")
 
 
+def parse_jsonl(text: str, path: Path) -> list[dict[str, Any]]:
+    """The records of a JSON-lines file. Only its last line may be unreadable (cut short by a kill,
+    and then skipped); an unreadable line before it is corruption, a ``ValueError`` naming it."""
+    lines = text.splitlines()
+    out = []
+    for number, line in enumerate(lines, 1):
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            if number < len(lines):
+                raise ValueError(f"{str(path)!r} line {number} is not valid JSON: {line[:80]!r}") from None
+    return out
+
+
 def read_events(runs_root: str | Path) -> list[dict[str, Any]]:
-    """Every event in ``RUNS/events.log`` (a line cut short by a kill is skipped)."""
+    """Every event in ``RUNS/events.log`` (a last line cut short by a kill is skipped)."""
     path = Path(runs_root) / EVENTS_FILE
-    events = []
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            with contextlib.suppress(json.JSONDecodeError):
-                events.append(json.loads(line))
-    return events
+    return parse_jsonl(path.read_text(), path) if path.is_file() else []
 
 
 @contextlib.contextmanager

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from coopnav_advisor.checkpoint import atomic_write_bytes, atomic_write_json
-from coopnav_advisor.experiments.executors import LocalExecutor, default_jobs_and_threads, lock_holder
+from coopnav_advisor.experiments.executors import LocalExecutor, default_jobs_and_threads, lock_holder, parse_jsonl
 from coopnav_advisor.experiments.spec import SpecError, Trial, load_spec
 from coopnav_advisor.experiments.tasks import trainer_for
 
@@ -65,11 +65,10 @@ def _read_jsonl(path: Path, repair: bool = False) -> list[dict[str, Any]]:
         data = data[: data.rfind(b"\n") + 1]
         with open(path, "r+b") as f:
             f.truncate(len(data))
-    out = []
-    for line in data.decode().splitlines():
-        with contextlib.suppress(json.JSONDecodeError):
-            out.append(json.loads(line))
-    return out
+    try:
+        return parse_jsonl(data.decode(), path)
+    except ValueError as err:
+        raise SweepError(str(err)) from None
 
 
 def _append_jsonl(path: Path, obj: dict[str, Any]) -> None:

@@ -10,7 +10,7 @@ from typing import Optional
 from coopnav_advisor.grid import CROSSING_TASKS, TASKS
 from coopnav_advisor.ppo.routines import METHODS
 
-__all__ = ["TrainConfig", "TASK_DEFAULTS"]
+__all__ = ["TrainConfig", "TASK_DEFAULTS", "APPENDIX_READING"]
 
 #: Per-task defaults; ``None`` in a config means "use this table". Budgets and evaluation are the
 #: released code's: PoisonedDoors 300k steps, MiniGrid 1M, 2D-Lighthouse 300k; its runs were tested
@@ -21,6 +21,13 @@ TASK_DEFAULTS: dict[str, dict[str, float]] = {
     "lighthouse": {"lr": 0.0242, "alpha": 20.0, "total_steps": 300_000, "evals": 1, "eval_episodes": 200},
     **{task: {"lr": 1e-3, "alpha": 4.0, "total_steps": 1_000_000, "evals": 4, "eval_episodes": 1000}
        for task in CROSSING_TASKS},
+}
+#: What runs trained before the released code's rules became the defaults used, for the fields
+#: added then (a recorded config without them was trained this way).
+APPENDIX_READING = {
+    "lr_schedule": "constant", "clip_value_loss": False, "adv_norm_scope": "minibatch", "adam_eps": 1e-5,
+    "head_init": "small", "early_stop": False, "corruption": "current", "repeat_failed_for": 0,
+    "lights_out": "distinct",
 }
 CHOICES = {
     "lr_schedule": ("linear", "constant"),
@@ -83,6 +90,17 @@ class TrainConfig:
     name: Optional[str] = None  # run directory name (None: <task>-<method>-s<seed>[-i<i>j<j>])
     torch_threads: int = 1
     progress: bool = True  # tqdm progress bar
+
+    @classmethod
+    def from_run_json(cls, data: dict) -> "TrainConfig":
+        """The config of a recorded run (``config.json`` or a checkpoint card). Fields that a run
+        recorded before they existed take the values it was trained with (``APPENDIX_READING``),
+        not today's defaults; unknown keys are an error naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown config fields {', '.join(unknown)}")
+        return cls(**{**{k: v for k, v in APPENDIX_READING.items() if k not in data}, **data})
 
     def resolved(self) -> "TrainConfig":
         """A validated copy with every ``None`` default filled in."""

@@ -2,7 +2,7 @@
 
 Each of the 7x7 cells' three integer channels (type, colour, state) is embedded in 8 numbers by
 its own table (vocabularies from ``coopnav_advisor.grid.crossing.OBS_VOCAB``, which include the
-distinct "lights out" codes), giving 7x7x24 = 1176 features; these feed a single-layer
+distinct "lights out" codes, used with ``lights_out="distinct"``), giving 7x7x24 = 1176 features; these feed a single-layer
 ``nn.LSTM`` with a 128-d hidden state, whose output feeds three linear heads (actor, auxiliary
 actor, critic).
 

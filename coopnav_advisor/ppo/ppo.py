@@ -108,7 +108,7 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[nn.Module, TrainConfig]:
     if card.get("kind", GRID_KIND) != GRID_KIND:  # cards written before "kind" existed have none
         raise checkpoint.CheckpointError(f"checkpoint {path} is a {card['kind']!r}, not a grid-task model")
     try:
-        config = TrainConfig(**card["config"]).resolved()
+        config = TrainConfig.from_run_json(card["config"]).resolved()
     except (KeyError, TypeError, ValueError) as exc:
         raise checkpoint.CheckpointError(f"checkpoint {path} has an unusable config in its card: {exc}") from exc
     env = make_batched(config.task, 1, **config.env_kwargs())
@@ -145,15 +145,17 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
       ``demos`` (default ``out_dir/demos/``, generated there if missing; ``ppo.demos``) and take
       batches of ``num_envs // num_minibatches`` streams x ``rollout_steps`` steps; ``bc_demo``
       collects no rollouts (its clock still advances by one rollout's steps per iteration).
-    - ``early_stop`` (2D-Lighthouse by default): the run stops, in its last stage, once its last 50
-      finished training episodes average within 5% of the optimal episode length.
+    - ``early_stop`` (2D-Lighthouse by default): the run stops, in its last stage, once the last 50
+      training episodes of that stage that the student acted in alone (no teacher forcing) average
+      within 5% of the optimal episode length (the released ``StopIfNearOptimal``, whose memory
+      each stage starts empty; upstream also lets it end a first stage early, here it does not).
     - Evaluation every ``eval_every`` steps and at the end, on ``eval_episodes`` fixed validation
       episodes (``VALIDATION_SEED``; crossing layouts from the validation half of the seed range).
 
     Outputs in ``out_dir/name`` (``coopnav_advisor.runs``): ``config.json``, ``metrics.csv`` (one row
     per update), ``eval.csv``, ``checkpoints/last.pt`` (written at every evaluation: what
     ``resume`` continues from), ``checkpoints/final.pt`` + ``final.json`` (the model) and
-    ``summary.json``. Without ``resume`` an existing run is never overwritten
+    ``summary.json``; ``last.pt`` is also written every tenth of the run. Without ``resume`` an existing run is never overwritten
     (``coopnav_advisor.runs.RunExistsError``). A resumed run restores the networks, the optimiser,
     the counters and the random streams, and starts fresh episodes (the envs' mid-episode states
     are not saved). Returns the summary dict.
@@ -161,7 +163,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     cfg = config.resolved()
     run = RunDirectory(Path(cfg.out_dir) / cfg.name)
     if resume and run.exists():  # the saved config is the run's; only the machine settings are the caller's
-        cfg = TrainConfig(**{**run.read_config(), "progress": cfg.progress, "torch_threads": cfg.torch_threads}).resolved()
+        # where the run lives now (a sweep directory may have moved) is the caller's too
+        cfg = TrainConfig.from_run_json({**run.read_config(), "progress": cfg.progress, "torch_threads": cfg.torch_threads,
+                                         "out_dir": cfg.out_dir, "name": cfg.name, "demos": cfg.demos}).resolved()
     T, B = cfg.rollout_steps, cfg.num_envs
     steps_per_update = T * B
     num_updates = math.ceil(cfg.total_steps / steps_per_update)
@@ -192,6 +196,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         counters = _restore(run, model, optimizer, rng, extras)
     env_seed = cfg.seed if not resume else cfg.seed * 1_000_003 + counters["step"]  # fresh episodes
     collector = RolloutCollector(make_batched(cfg.task, B, seed=env_seed, **cfg.env_kwargs()), model, rng)
+    resume_every = max(1, num_updates // 10)  # resume points also between evaluations (Lighthouse has none)
     optimal_length = (expert_mean_episode_length(cfg.world_radius, cfg.view_radius, cfg.max_steps)
                       if cfg.early_stop and cfg.task == "lighthouse" else None)
 
@@ -245,7 +250,10 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             counters["update"] += 1
             counters["step"] = step
             lengths = rollout.finished_lengths if rollout is not None else []
-            counters["recent_lengths"] = (counters["recent_lengths"] + lengths)[-EARLY_STOP_EPISODES:]
+            if stage_index(stages, step)[0] != k:  # a new stage's criterion starts with an empty memory
+                counters["recent_lengths"] = []
+            elif stage.teacher_forcing == 0.0:
+                counters["recent_lengths"] = (counters["recent_lengths"] + lengths)[-EARLY_STOP_EPISODES:]
             metrics_log.write({
                 "step": step, "wall_time": round(time.time() - start_time, 2), "stage": stage.label,
                 "teacher_forcing": round(stage.teacher_forcing, 4),
@@ -255,21 +263,27 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                 **{name: round(value, 6) for name, value in stats.items()},
             })
             recent = counters["recent_lengths"]
-            stopped_early = (optimal_length is not None and k == len(stages) - 1
+            # the released criterion watches the student's own episodes in the run's last stage
+            stopped_early = (optimal_length is not None and k == len(stages) - 1 and stage.teacher_forcing == 0.0
                              and len(recent) == EARLY_STOP_EPISODES
                              and np.mean(recent) < optimal_length * (1 + EARLY_STOP_TOLERANCE))
             finished = stopped_early or counters["update"] == num_updates
-            if step >= counters["next_eval"]:
-                # once, however many intervals this update spanned; the final evaluation covers the end
+            eval_due, ckpt_due = step >= counters["next_eval"], step >= counters["next_ckpt"]
+            # advance both schedules before the resume point saves them: once, however many
+            # intervals this update spanned
+            if eval_due:
                 counters["next_eval"] += cfg.eval_every * math.ceil((step - counters["next_eval"] + 1) / cfg.eval_every)
-                if not finished:
-                    last_eval = run_eval(step)
-                    counters["wall_time"] = time.time() - start_time
-                    _save_resume_point(run, model, optimizer, rng, cfg, counters, last_eval, extras)
-            if step >= counters["next_ckpt"] and not finished:
-                save_checkpoint(run.checkpoints / f"step{step}.pt", model, cfg, {"step": step, **last_eval})
+            if ckpt_due:
                 counters["next_ckpt"] += cfg.checkpoint_every * math.ceil(
                     (step - counters["next_ckpt"] + 1) / cfg.checkpoint_every)
+            if not finished:  # the final evaluation and checkpoint come after the loop
+                if eval_due:
+                    last_eval = run_eval(step)
+                if eval_due or counters["update"] % resume_every == 0:
+                    counters["wall_time"] = time.time() - start_time
+                    _save_resume_point(run, model, optimizer, rng, cfg, counters, last_eval, extras)
+                if ckpt_due:
+                    save_checkpoint(run.checkpoints / f"step{step}.pt", model, cfg, {"step": step, **last_eval})
             bar.update(steps_per_update)
             if lengths:
                 bar.set_postfix(reward=f"{np.mean(rollout.finished_returns):.3f}", length=f"{np.mean(lengths):.1f}")
@@ -297,7 +311,7 @@ def resume(run_dir: str | os.PathLike, *, progress: bool = True) -> dict[str, An
     """Continue the killed run in ``run_dir`` from its last evaluation (``advisor-grid-train --resume``)."""
     run = RunDirectory(run_dir)
     run.check_resumable()
-    config = TrainConfig(**{**run.read_config(), "out_dir": str(run.path.parent), "name": run.path.name, "progress": progress})
+    config = TrainConfig.from_run_json({**run.read_config(), "out_dir": str(run.path.parent), "name": run.path.name, "progress": progress})
     return train(config, resume=True)
 
 
