@@ -27,6 +27,8 @@ from coopnav_advisor.ppo.models import build_model
 from coopnav_advisor.ppo.rollout import RolloutCollector
 from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, compose_demo_loss, plan, stage_index
 
+from killing import kill_at_call
+
 NEW = ("bc_tf1_then_ppo", "bc_demo", "bc_demo_ppo", "gail", "bc_tf1_then_advisor", "advisor_demo_ppo")
 
 
@@ -363,15 +365,7 @@ def test_gail_warmup_trains_the_discriminator_alone_then_both(tmp_path, monkeypa
 
 def test_gail_resume_restores_the_discriminator(tmp_path, monkeypatch):
     cfg = _cfg(tmp_path, "gail", total_steps=320, rollout_steps=8, eval_every=160)
-    real, calls = ppo_module.gail_update, {"n": 0}
-
-    def dies(*a, **k):
-        calls["n"] += 1
-        if calls["n"] == 7:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(ppo_module, "gail_update", dies)
+    real = kill_at_call(monkeypatch, ppo_module, "gail_update", 7)
     with pytest.raises(KeyboardInterrupt):
         train(cfg)
     monkeypatch.setattr(ppo_module, "gail_update", real)

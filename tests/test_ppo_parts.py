@@ -25,6 +25,8 @@ from coopnav_advisor.ppo.routines import Stage, compose_policy_loss, plan, value
 from coopnav_advisor.ppo.update import UpdateSettings, minibatch_groups, normalise, ppo_update
 from coopnav_advisor.runs import RunExistsError
 
+from killing import kill_at_call
+
 
 def _cfg(tmp_path, **kw) -> TrainConfig:
     base = dict(task="poisoned_doors", method="advisor", total_steps=2000, num_envs=4, rollout_steps=25,
@@ -250,19 +252,12 @@ def test_a_run_is_never_overwritten(tmp_path):
 
 
 def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
-    cfg = _cfg(tmp_path, eval_every=500, total_steps=2000)
-    run = tmp_path / "poisoned_doors-advisor-s0"
-    real_update, calls = update_module.ppo_update, {"n": 0}
-
-    def dies_at_update_13(*args, **kw):
-        calls["n"] += 1
-        if calls["n"] == 13:
-            raise KeyboardInterrupt  # killed between resume points (the last at step 1200)
-        return real_update(*args, **kw)
-
     from coopnav_advisor.ppo import ppo as ppo_module
 
-    monkeypatch.setattr(ppo_module, "ppo_update", dies_at_update_13)
+    cfg = _cfg(tmp_path, eval_every=500, total_steps=2000)
+    run = tmp_path / "poisoned_doors-advisor-s0"
+    # killed at update 13, between resume points (the last at step 1200)
+    real_update = kill_at_call(monkeypatch, ppo_module, "ppo_update", 13)
     with pytest.raises(KeyboardInterrupt):
         train(cfg)
     assert not (run / "summary.json").exists()
@@ -335,15 +330,7 @@ def test_checkpoints_keep_their_schedule_across_a_resume(tmp_path, monkeypatch):
     from coopnav_advisor.ppo import ppo as ppo_module
 
     cfg = _cfg(tmp_path, eval_every=500, checkpoint_every=500, total_steps=2000)
-    real_update, calls = ppo_module.ppo_update, {"n": 0}
-
-    def dies_at_update_13(*args, **kw):
-        calls["n"] += 1
-        if calls["n"] == 13:
-            raise KeyboardInterrupt
-        return real_update(*args, **kw)
-
-    monkeypatch.setattr(ppo_module, "ppo_update", dies_at_update_13)
+    real_update = kill_at_call(monkeypatch, ppo_module, "ppo_update", 13)
     with pytest.raises(KeyboardInterrupt):
         train(cfg)
     monkeypatch.setattr(ppo_module, "ppo_update", real_update)
