@@ -48,11 +48,10 @@ def test_rendering_leaves_the_matplotlib_backend_alone() -> None:
     assert matplotlib.rcParams["backend"] == before
 
 
-def test_human_mode_without_display_is_a_clear_error() -> None:
+def test_human_mode_without_display_is_a_clear_error(monkeypatch) -> None:
     import matplotlib.pyplot as plt
 
-    if plt.get_backend().lower() not in rendering.NON_INTERACTIVE_BACKENDS:
-        pytest.skip("a display is available here")
+    monkeypatch.setattr(plt, "get_backend", lambda: "agg")  # no display, whatever this machine has
     with pytest.raises(RuntimeError, match="render_mode='human' needs a display"):
         coopnav_v0.parallel_env(render_mode="human")
 
