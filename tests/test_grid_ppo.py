@@ -138,7 +138,9 @@ def test_lstm_unroll_matches_stepping_with_resets():
     state = state0
     for t in range(9):
         keep = (~starts[t]).float().unsqueeze(-1)
-        h, c = model.cell(model.embed(obs[t]), tuple((state * keep).split(16, dim=-1)))  # nn.LSTMCell itself
+        start = torch.cat([model.start_state, model.start_state]).detach()  # an episode starts from it
+        entering = state * keep + start * (1 - keep)
+        h, c = model.cell(model.embed(obs[t]), tuple(entering.split(16, dim=-1)))  # nn.LSTMCell itself
         lg, ax, v, state = model.step(obs[t], state, starts[t])
         torch.testing.assert_close(state, torch.cat([h, c], dim=-1))
         assert torch.allclose(lg, logits[t], atol=1e-6) and torch.allclose(v, values[t], atol=1e-6)

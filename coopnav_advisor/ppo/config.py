@@ -27,12 +27,13 @@ TASK_DEFAULTS: dict[str, dict[str, float]] = {
 APPENDIX_READING = {
     "lr_schedule": "constant", "clip_value_loss": False, "adv_norm_scope": "minibatch", "adam_eps": 1e-5,
     "head_init": "small", "early_stop": False, "corruption": "current", "repeat_failed_for": 0,
-    "lights_out": "distinct",
+    "lights_out": "distinct", "start_state": "zeros",
 }
 CHOICES = {
     "lr_schedule": ("linear", "constant"),
     "adv_norm_scope": ("rollout", "minibatch"),
     "head_init": ("orthogonal", "small"),
+    "start_state": ("learned", "zeros"),
     "corruption": ("sticky", "current"),
     "lights_out": ("zeros", "distinct"),
 }
@@ -71,6 +72,7 @@ class TrainConfig:
     adv_norm_scope: str = "rollout"  # rollout: one mean/std per rollout (released); minibatch
     adam_eps: float = 1e-8  # torch's default, as the released code
     head_init: str = "orthogonal"  # orthogonal: released (gain 1, LSTM orthogonal); small: actor gain 0.01
+    start_state: str = "learned"  # recurrent models' episode-start state: learned (released) or zeros
     early_stop: Optional[bool] = None  # stop near optimal (lighthouse's released criterion); None: lighthouse only
     # task arguments
     world_radius: int = 15  # lighthouse: R

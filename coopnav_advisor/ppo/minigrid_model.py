@@ -4,7 +4,7 @@ Each of the 7x7 cells' three integer channels (type, colour, state) is embedded 
 its own table (vocabularies from ``coopnav_advisor.grid.crossing.OBS_VOCAB``, which include the
 distinct "lights out" codes, used with ``lights_out="distinct"``), giving 7x7x24 = 1176 features; these feed a single-layer
 ``nn.LSTM`` with a 128-d hidden state, whose output feeds three linear heads (actor, auxiliary
-actor, critic).
+actor, critic). Every episode starts from a learned state (``models.add_start_state``).
 
 Same interface as ``coopnav_advisor.ppo.models`` (``initial_state``, ``step``, ``unroll``), with
 observations (B, 7, 7, 3) per step and (T, B, 7, 7, 3) per rollout.
@@ -30,8 +30,8 @@ import torch
 from torch import nn
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
-from coopnav_advisor.ppo.models import add_policy_heads, init_lstm
-from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm
+from coopnav_advisor.ppo.models import add_policy_heads, add_start_state, init_lstm
+from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
 __all__ = ["MiniGridActorCritic"]
 
@@ -40,7 +40,7 @@ class MiniGridActorCritic(nn.Module):
     """Embedding(type/colour/state, 8 each) -> flatten 7x7x24 -> LSTM(128) -> actor, aux actor, critic."""
 
     def __init__(self, num_actions: int, hidden: int = 128, embed_dim: int = 8, view: int = VIEW,
-                 head_init: str = "orthogonal") -> None:
+                 head_init: str = "orthogonal", start_state: str = "learned") -> None:
         super().__init__()
         self.num_actions = num_actions
         self.hidden = hidden
@@ -54,6 +54,7 @@ class MiniGridActorCritic(nn.Module):
             lstm = self.lstm
             init_lstm(lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
         add_policy_heads(self, hidden, num_actions, head_init)
+        add_start_state(self, hidden, start_state)
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """(B, 2 * hidden): the LSTM's h and c side by side."""
@@ -92,17 +93,16 @@ class MiniGridActorCritic(nn.Module):
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
 
     def _run(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor):
-        """Hidden outputs (T, B, H) from ``state``, the state zeroed at every episode start, and the
-        last step's cell state (B, H)."""
+        """Hidden outputs (T, B, H) from ``state``, the state reset to the start state at every
+        episode start, and the last step's cell state (B, H)."""
         T, B = obs.shape[:2]
         xw = self.input_projection(obs.reshape(T * B, *obs.shape[2:])).view(T, B, -1)
         keep = (~starts).to(xw.dtype).unsqueeze(-1)
         h0, c0 = state.split(self.hidden, dim=-1)
-        return masked_lstm(xw, h0, c0, keep, self.lstm.weight_hh_l0, return_cell=True)
+        return masked_lstm(xw, h0, c0, keep, self.lstm.weight_hh_l0, return_cell=True, start=self.start_state)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
-        keep = (~starts).unsqueeze(-1).to(state.dtype)
-        h, c = (state * keep).split(self.hidden, dim=-1)
+        h, c = reset_state(state, starts, self.start_state).split(self.hidden, dim=-1)
         h, c = lstm_cell(self.input_projection(obs), h, c, self.lstm.weight_hh_l0)
         return (*self.heads(h), torch.cat([h, c], dim=-1))
 

@@ -2,7 +2,8 @@
 
 Both models share one interface so that the PPO loop does not care which task it trains:
 
-- ``initial_state(batch)`` -> recurrent state (a tensor, possibly empty);
+- ``initial_state(batch)`` -> recurrent state before the first step (a tensor, possibly empty;
+  the first step is an episode start, so the recurrent models replace it by their start state);
 - ``step(obs, state, starts)`` -> ``(logits, aux_logits, value, state)`` for one time step,
   ``obs`` (B,) int64, ``starts`` (B,) bool marks the first step of an episode (state reset);
 - ``unroll(obs, starts, state, return_state=False)`` -> ``(logits, aux_logits, value)`` of shapes
@@ -15,12 +16,30 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm
+from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
-__all__ = ["OneHotLinearActorCritic", "LSTMActorCritic", "build_model"]
+__all__ = ["OneHotLinearActorCritic", "LSTMActorCritic", "build_model", "START_STATES"]
 
 
 HEAD_INITS = ("orthogonal", "small")
+START_STATES = ("learned", "zeros")
+
+
+def add_start_state(model: nn.Module, hidden: int, start_state: str = "learned") -> None:
+    """The state an episode starts from: ``"learned"``, a parameter ``start_state`` of ``hidden``
+    numbers, drawn from N(0, 0.1^2) and used for both h and c (the released code's models:
+    AllenAct's ``RNNStateEncoder(trainable_masked_hidden_state=True)``); ``"zeros"``: no
+    parameter, every episode starts from zeros (``model.start_state`` is None).
+
+    Created after every other parameter, so that ``"zeros"`` draws the same initial weights as
+    before this option existed.
+    """
+    if start_state not in START_STATES:
+        raise ValueError(f"start_state must be one of {', '.join(START_STATES)}, got {start_state!r}")
+    if start_state == "learned":
+        model.start_state = nn.Parameter(0.1 * torch.randn(hidden))
+    else:
+        model.start_state = None
 
 
 def add_policy_heads(model: nn.Module, hidden: int, num_actions: int, head_init: str = "orthogonal") -> None:
@@ -101,11 +120,14 @@ class OneHotLinearActorCritic(nn.Module):
 class LSTMActorCritic(nn.Module):
     """PoisonedDoors model: Embedding(4, 128) -> LSTM(128) -> main actor, aux actor, critic (linear).
 
+    Every episode starts from the learned ``start_state`` (or zeros; ``add_start_state``).
+
     ``nn.LSTMCell`` holds the parameters; the recurrence runs in ``coopnav_advisor.ppo.recurrence``
     (the same as the MiniGrid model's).
     """
 
-    def __init__(self, obs_size: int, num_actions: int, hidden: int = 128, head_init: str = "orthogonal") -> None:
+    def __init__(self, obs_size: int, num_actions: int, hidden: int = 128, head_init: str = "orthogonal",
+                 start_state: str = "learned") -> None:
         super().__init__()
         self.num_actions = num_actions
         self.hidden = hidden
@@ -114,6 +136,7 @@ class LSTMActorCritic(nn.Module):
         if head_init == "orthogonal":
             init_lstm(self.cell.weight_ih, self.cell.weight_hh, self.cell.bias_ih, self.cell.bias_hh)
         add_policy_heads(self, hidden, num_actions, head_init)
+        add_start_state(self, hidden, start_state)
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """(B, 2 * hidden): the LSTM's h and c side by side."""
@@ -124,33 +147,34 @@ class LSTMActorCritic(nn.Module):
         return nn.functional.linear(self.embed(obs), cell.weight_ih, cell.bias_ih + cell.bias_hh)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
-        keep = (~starts).float().unsqueeze(-1)
-        h, c = (state * keep).split(self.hidden, dim=-1)
+        h, c = reset_state(state, starts, self.start_state).split(self.hidden, dim=-1)
         h, c = lstm_cell(self._gate_inputs(obs), h, c, self.cell.weight_hh)
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1), torch.cat([h, c], dim=-1)
 
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
         h0, c0 = state.split(self.hidden, dim=-1)
         h, c = masked_lstm(self._gate_inputs(obs), h0, c0, (~starts).float().unsqueeze(-1), self.cell.weight_hh,
-                           return_cell=True)
+                           return_cell=True, start=self.start_state)
         out = self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
         return (*out, torch.cat([h[-1].detach(), c], dim=-1)) if return_state else out
 
 
-def build_model(task: str, obs_size: int, num_actions: int, head_init: str = "orthogonal") -> nn.Module:
+def build_model(task: str, obs_size: int, num_actions: int, head_init: str = "orthogonal",
+                start_state: str = "learned") -> nn.Module:
     """The appendix A.8 model of ``task`` ('lighthouse', 'poisoned_doors' or a MiniGrid crossing task).
 
-    ``head_init`` (recurrent models): "orthogonal" as the released code, or "small"; see
-    ``add_policy_heads``. The linear Lighthouse model starts at zero either way.
+    Recurrent models: ``head_init`` "orthogonal" as the released code, or "small" (see
+    ``add_policy_heads``); ``start_state`` "learned" as the released code, or "zeros" (see
+    ``add_start_state``). The linear Lighthouse model has no state and starts at zero either way.
     """
     from coopnav_advisor.grid import CROSSING_TASKS
 
     if task in CROSSING_TASKS:
         from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
 
-        return MiniGridActorCritic(num_actions, head_init=head_init)
+        return MiniGridActorCritic(num_actions, head_init=head_init, start_state=start_state)
     if task == "lighthouse":
         return OneHotLinearActorCritic(obs_size, num_actions)
     if task == "poisoned_doors":
-        return LSTMActorCritic(obs_size, num_actions, head_init=head_init)
+        return LSTMActorCritic(obs_size, num_actions, head_init=head_init, start_state=start_state)
     raise ValueError(f"unknown task {task!r}; allowed: lighthouse, poisoned_doors, {', '.join(CROSSING_TASKS)}")

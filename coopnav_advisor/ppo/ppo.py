@@ -33,8 +33,8 @@ from coopnav_advisor.ppo.routines import plan, stage_index
 from coopnav_advisor.ppo.update import STAT_NAMES, UpdateSettings, ppo_update
 from coopnav_advisor.runs import RunDirectory
 
-__all__ = ["train", "evaluate", "save_checkpoint", "load_checkpoint", "CHECKPOINT_FORMAT", "GRID_KIND",
-           "VALIDATION_SEED"]
+__all__ = ["train", "evaluate", "save_checkpoint", "load_checkpoint", "build_run_model", "CHECKPOINT_FORMAT",
+           "GRID_KIND", "VALIDATION_SEED"]
 
 CHECKPOINT_FORMAT = checkpoint.FORMAT_VERSION  # kept for older imports
 GRID_KIND = "grid_ppo_model"
@@ -92,6 +92,13 @@ def evaluate(
     }
 
 
+def build_run_model(cfg: TrainConfig) -> nn.Module:
+    """A freshly initialised model for the resolved config ``cfg`` (from torch's global generator)."""
+    probe = make_batched(cfg.task, 1, **cfg.env_kwargs())
+    return build_model(cfg.task, probe.observation_size, probe.num_actions, head_init=cfg.head_init,
+                       start_state=cfg.start_state)
+
+
 def save_checkpoint(path: Path, model: nn.Module, config: TrainConfig, metrics: dict[str, Any]) -> None:
     """Write ``path`` (.pt state_dict) and its JSON card (.json), each atomically."""
     checkpoint.save_checkpoint(path, model.state_dict(),
@@ -111,8 +118,7 @@ def load_checkpoint(path: str | os.PathLike) -> tuple[nn.Module, TrainConfig]:
         config = TrainConfig.from_run_json(card["config"]).resolved()
     except (KeyError, TypeError, ValueError) as exc:
         raise checkpoint.CheckpointError(f"checkpoint {path} has an unusable config in its card: {exc}") from exc
-    env = make_batched(config.task, 1, **config.env_kwargs())
-    model = build_model(config.task, env.observation_size, env.num_actions, head_init=config.head_init)
+    model = build_run_model(config)
     try:
         model.load_state_dict(state_dict)
     except RuntimeError as exc:  # missing, unexpected or mis-shaped tensors
@@ -149,6 +155,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
       training episodes of that stage that the student acted in alone (no teacher forcing) average
       within 5% of the optimal episode length (the released ``StopIfNearOptimal``, whose memory
       each stage starts empty; upstream also lets it end a first stage early, here it does not).
+    - Model (appendix A.8, ``ppo.models``): heads initialised as ``head_init``; the recurrent
+      models start every episode from a learned state (``start_state`` = "learned", the released
+      code's) or from zeros.
     - Evaluation every ``eval_every`` steps and at the end, on ``eval_episodes`` fixed validation
       episodes (``VALIDATION_SEED``; crossing layouts from the validation half of the seed range).
 
@@ -179,7 +188,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     rng = np.random.default_rng(cfg.seed)
 
     probe = make_batched(cfg.task, 1, **cfg.env_kwargs())
-    model = build_model(cfg.task, probe.observation_size, probe.num_actions, head_init=cfg.head_init)
+    model = build_run_model(cfg)
     extras = _Extras()
     if demos is not None:
         extras.demo_info = {"demos": str(demo_path), "demo_steps": len(demos), "demo_episodes": demos.card["episodes"]}

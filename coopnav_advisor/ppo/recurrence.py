@@ -1,17 +1,24 @@
 """An LSTM over a rollout with episode resets, with a hand-written backward pass.
 
-``masked_lstm`` runs the recurrence of ``torch.nn.LSTM`` (gate order i, f, g, o) over T steps,
-zeroing the state before every step where ``keep`` is 0 (an episode start), and returns every
-step's hidden output. It takes the input projection ``x @ W_ih^T + b_ih + b_hh`` already computed
-for all steps, as one large matrix product outside the loop.
+``masked_lstm`` runs the recurrence of ``torch.nn.LSTM`` (gate order i, f, g, o) over T steps.
+Before every step where ``keep`` is 0 (an episode start) the state is replaced by the start
+state: zeros, or a learned vector ``start`` used for both h and c (AllenAct's
+``trainable_masked_hidden_state``, which the released code's models use). It returns every
+step's hidden output, and takes the input projection ``x @ W_ih^T + b_ih + b_hh`` already
+computed for all steps, as one large matrix product outside the loop.
+
+The same function trains a *population* of K independent LSTMs side by side: give ``weight_hh``
+a leading draw dimension (K, 4H, H) and every other tensor the matching K after the time
+dimension; each step then runs one batched matrix product for all K draws.
 
 Why not ``nn.LSTM`` with a PackedSequence: on CPU the packed path slices its input step by step,
 and autograd's backward of each slice allocates and zero-fills a tensor the size of the whole
 input, so the backward of a 100-step rollout spends most of its time in ``fill_``; and a Python
 loop of cell steps pays autograd's per-node cost ~12 times per step. Here the forward loop keeps
 the gates it needs, and the backward loop is a dozen small tensor ops per step with no graph;
-``W_hh``'s gradient is one matrix product over all steps. ``tests/test_minigrid_ppo.py`` checks
-values and gradients against ``nn.LSTM`` and ``torch.autograd.gradcheck``.
+``W_hh``'s gradient is one matrix product over all steps. ``tests/test_minigrid_ppo.py`` and
+``tests/test_recurrence.py`` check values and gradients against ``nn.LSTM`` and
+``torch.autograd.gradcheck``.
 """
 
 from __future__ import annotations
@@ -19,47 +26,77 @@ from __future__ import annotations
 import torch
 from torch.autograd.function import once_differentiable
 
-__all__ = ["masked_lstm", "lstm_cell"]
+__all__ = ["masked_lstm", "lstm_cell", "reset_state"]
+
+
+def _recurrent_product(xw: torch.Tensor, h: torch.Tensor, weight_hh: torch.Tensor,
+                       out: torch.Tensor | None = None) -> torch.Tensor:
+    """``xw + h @ W_hh^T``: one matrix product, or one per draw when ``weight_hh`` is (K, 4H, H)."""
+    if weight_hh.dim() == 2:
+        return torch.addmm(xw, h, weight_hh.t(), out=out)
+    return torch.baddbmm(xw, h, weight_hh.transpose(1, 2), out=out)
 
 
 def lstm_cell(xw: torch.Tensor, h: torch.Tensor, c: torch.Tensor, weight_hh: torch.Tensor,
               gates_out: torch.Tensor | None = None, tanh_c_out: torch.Tensor | None = None):
     """One step of ``nn.LSTM``'s cell from the input projection ``xw`` (B, 4H); returns (h, c).
 
-    ``gates_out`` (B, 4H) and ``tanh_c_out`` (B, H), when given, receive the activated gates
+    With ``weight_hh`` (K, 4H, H), ``xw`` is (K, B, 4H) and ``h``, ``c`` (K, B, H): K cells at once.
+    ``gates_out`` (..., 4H) and ``tanh_c_out`` (..., H), when given, receive the activated gates
     (sigmoid i, sigmoid f, tanh g, sigmoid o) and tanh(c) that the backward pass needs.
     """
     H = h.shape[-1]
-    g = torch.addmm(xw, h, weight_hh.t(), out=gates_out)
+    g = _recurrent_product(xw, h, weight_hh, out=gates_out)
     if gates_out is None:
-        g = torch.cat([torch.sigmoid(g[:, : 2 * H]), torch.tanh(g[:, 2 * H : 3 * H]), torch.sigmoid(g[:, 3 * H :])], -1)
+        g = torch.cat([torch.sigmoid(g[..., : 2 * H]), torch.tanh(g[..., 2 * H : 3 * H]),
+                       torch.sigmoid(g[..., 3 * H :])], -1)
     else:  # in place, inside the no-grad forward of the autograd function
-        torch.sigmoid_(g[:, : 2 * H])
-        torch.tanh_(g[:, 2 * H : 3 * H])
-        torch.sigmoid_(g[:, 3 * H :])
+        torch.sigmoid_(g[..., : 2 * H])
+        torch.tanh_(g[..., 2 * H : 3 * H])
+        torch.sigmoid_(g[..., 3 * H :])
     i, f, gg, o = g.split(H, dim=-1)
     c = torch.addcmul(f * c, i, gg)
     tanh_c = torch.tanh(c, out=tanh_c_out) if tanh_c_out is not None else torch.tanh(c)
     return o * tanh_c, c
 
 
+def reset_state(state: torch.Tensor, starts: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
+    """The recurrent state (..., B, 2H) (h and c side by side) after the episode starts ``starts``
+    (..., B) bool: kept where False, else zeros (``start`` None) or the learned ``start`` (..., H),
+    used for both h and c. Differentiable in ``start``; what a model's single ``step`` uses."""
+    keep = (~starts).unsqueeze(-1).to(state.dtype)
+    if start is None:
+        return state * keep
+    both = torch.cat([start, start], -1)
+    if both.dim() == 2:  # (K, 2H) -> (K, 1, 2H): one start per draw, broadcast over its envs
+        both = both.unsqueeze(-2)
+    return state * keep + both * (1.0 - keep)
+
+
 class _MaskedLSTM(torch.autograd.Function):
     @staticmethod
     def forward(ctx, xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
-                weight_hh: torch.Tensor) -> torch.Tensor:
-        T, B, four_h = xw.shape
-        H = four_h // 4
-        h_prev = xw.new_empty(T, B, H)  # the state each step starts from (after its reset)
-        c_prev = xw.new_empty(T, B, H)
-        gates = xw.new_empty(T, B, four_h)  # activated: sigmoid(i), sigmoid(f), tanh(g), sigmoid(o)
-        tanh_c = xw.new_empty(T, B, H)
-        out = xw.new_empty(T, B, H)
+                weight_hh: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
+        T, H = xw.shape[0], weight_hh.shape[-1]
+        state_shape = (T, *xw.shape[1:-1], H)
+        h_prev = xw.new_empty(state_shape)  # the state each step starts from (after its reset)
+        c_prev = xw.new_empty(state_shape)
+        gates = torch.empty_like(xw)  # activated: sigmoid(i), sigmoid(f), tanh(g), sigmoid(o)
+        tanh_c = xw.new_empty(state_shape)
+        out = xw.new_empty(state_shape)
+        # the start state's share of each step's entering state, zero where the episode goes on
+        start_part = None if start is None else (1.0 - keep) * start.unsqueeze(-2)
         h, c = h0, c0
         for t in range(T):
-            h = torch.mul(h, keep[t], out=h_prev[t])
-            c = torch.mul(c, keep[t], out=c_prev[t])
+            if start_part is None:
+                h = torch.mul(h, keep[t], out=h_prev[t])
+                c = torch.mul(c, keep[t], out=c_prev[t])
+            else:
+                h = torch.addcmul(start_part[t], h, keep[t], out=h_prev[t])
+                c = torch.addcmul(start_part[t], c, keep[t], out=c_prev[t])
             h, c = lstm_cell(xw[t], h, c, weight_hh, gates_out=gates[t], tanh_c_out=tanh_c[t])
             out[t] = h
+        ctx.has_start = start is not None
         ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
         ctx.mark_non_differentiable(c)
         return out, c  # the last cell state: what a following batch of the same streams starts from
@@ -68,10 +105,13 @@ class _MaskedLSTM(torch.autograd.Function):
     @once_differentiable
     def backward(ctx, grad_out: torch.Tensor, _grad_c_last: torch.Tensor | None):
         h_prev, c_prev, gates, tanh_c, keep, weight_hh = ctx.saved_tensors
-        T, B, H = h_prev.shape
+        T, H = h_prev.shape[0], h_prev.shape[-1]
+        batched = weight_hh.dim() == 3
         grad_gates = torch.empty_like(gates)
-        dh_next = grad_out.new_zeros(B, H)
-        dc_next = grad_out.new_zeros(B, H)
+        # gradient reaching each step's entering state (h and c summed), for the learned start
+        grad_entering = torch.empty_like(h_prev) if ctx.has_start else None
+        dh_next = grad_out.new_zeros(h_prev.shape[1:])
+        dc_next = grad_out.new_zeros(h_prev.shape[1:])
         for t in reversed(range(T)):
             i, f, gg, o = gates[t].split(H, dim=-1)
             dh = grad_out[t] + dh_next
@@ -81,31 +121,55 @@ class _MaskedLSTM(torch.autograd.Function):
             torch.mul(dc * c_prev[t], f * (1.0 - f), out=df)
             torch.mul(dc * i, 1.0 - gg * gg, out=dg)
             torch.mul(dh * tanh_c[t], o * (1.0 - o), out=do)
+            dh_entering = torch.bmm(grad_gates[t], weight_hh) if batched else grad_gates[t] @ weight_hh
+            dc_entering = dc * f
+            if grad_entering is not None:
+                torch.add(dh_entering, dc_entering, out=grad_entering[t])
             # the reset at step t cuts the gradient flowing to the previous step
-            dh_next = (grad_gates[t] @ weight_hh) * keep[t]
-            dc_next = dc * f * keep[t]
-        grad_weight_hh = grad_gates.reshape(T * B, -1).t() @ h_prev.reshape(T * B, H)
-        return grad_gates, dh_next, dc_next, None, grad_weight_hh
+            dh_next = dh_entering * keep[t]
+            dc_next = dc_entering * keep[t]
+        if batched:  # per draw: (4H, T*B) @ (T*B, H)
+            K = weight_hh.shape[0]
+            gg_k = grad_gates.transpose(0, 1).reshape(K, -1, 4 * H)
+            grad_weight_hh = gg_k.transpose(1, 2) @ h_prev.transpose(0, 1).reshape(K, -1, H)
+        else:
+            grad_weight_hh = grad_gates.reshape(-1, 4 * H).t() @ h_prev.reshape(-1, H)
+        grad_start = None
+        if grad_entering is not None:  # summed over the steps and envs where an episode starts
+            grad_start = ((1.0 - keep) * grad_entering).sum(0)
+            grad_start = grad_start.sum(-2)  # over the envs: (H,) or (K, H)
+        return grad_gates, dh_next, dc_next, None, grad_weight_hh, grad_start
 
 
 def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
-                weight_hh: torch.Tensor, return_cell: bool = False):
-    """Hidden outputs (T, B, H) of an LSTM whose state is zeroed wherever ``keep`` is 0.
+                weight_hh: torch.Tensor, return_cell: bool = False, start: torch.Tensor | None = None):
+    """Hidden outputs (T, B, H) of an LSTM whose state is reset wherever ``keep`` is 0.
 
     ``xw`` (T, B, 4H): input projection plus both biases, gates in ``nn.LSTM``'s order i, f, g, o;
     ``h0``, ``c0`` (B, H): the state before step 0; ``keep`` (T, B, 1): 0 at episode starts, else 1
-    (same dtype as ``xw``); ``weight_hh`` (4H, H): ``nn.LSTM.weight_hh_l0``. Differentiable in
-    ``xw``, ``h0``, ``c0`` and ``weight_hh``. With ``return_cell``, also the last step's cell state
-    (B, H), without gradient (the recurrent state carried into the next batch of the same streams).
+    (same dtype as ``xw``); ``weight_hh`` (4H, H): ``nn.LSTM.weight_hh_l0``; ``start`` (H,): the
+    learned state an episode starts from (h and c alike), or None for zeros. A population of K
+    LSTMs: ``weight_hh`` (K, 4H, H), ``xw`` (T, K, B, 4H), ``h0``, ``c0`` (K, B, H), ``keep``
+    (T, K, B, 1), ``start`` (K, H). Differentiable in ``xw``, ``h0``, ``c0``, ``weight_hh`` and
+    ``start``. With ``return_cell``, also the last step's cell state (B, H), without gradient (the
+    recurrent state carried into the next batch of the same streams).
     """
-    if (xw.dim() != 3 or weight_hh.dim() != 2 or xw.shape[-1] != weight_hh.shape[0]
-            or weight_hh.shape[0] != 4 * weight_hh.shape[1]):
-        raise ValueError(f"xw must be (T, B, 4H) with weight_hh (4H, H); got {tuple(xw.shape)} and "
-                         f"{tuple(weight_hh.shape)}")
-    T, B, H = xw.shape[0], xw.shape[1], weight_hh.shape[1]
-    if h0.shape != (B, H) or c0.shape != (B, H):
-        raise ValueError(f"h0 and c0 must be (B, H) = {(B, H)}; got {tuple(h0.shape)} and {tuple(c0.shape)}")
-    if keep.shape != (T, B, 1):  # (T, B) would broadcast silently along the hidden units
-        raise ValueError(f"keep must be (T, B, 1) = {(T, B, 1)}; got {tuple(keep.shape)}")
-    out, c_last = _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh)
+    batched = weight_hh.dim() == 3
+    lead = 2 if batched else 1  # dims before the batch of envs: T, (K)
+    if (xw.dim() != 2 + lead or weight_hh.dim() not in (2, 3) or xw.shape[-1] != weight_hh.shape[-2]
+            or weight_hh.shape[-2] != 4 * weight_hh.shape[-1] or (batched and xw.shape[1] != weight_hh.shape[0])):
+        raise ValueError(f"xw must be (T, B, 4H) with weight_hh (4H, H), or (T, K, B, 4H) with (K, 4H, H); got "
+                         f"{tuple(xw.shape)} and {tuple(weight_hh.shape)}")
+    H = weight_hh.shape[-1]
+    state_shape = (*xw.shape[1:-1], H)
+    if h0.shape != state_shape or c0.shape != state_shape:
+        raise ValueError(f"h0 and c0 must be {'(K, B, H)' if batched else '(B, H)'} = {state_shape}; got "
+                         f"{tuple(h0.shape)} and {tuple(c0.shape)}")
+    if keep.shape != (*xw.shape[:-1], 1):  # (T, B) would broadcast silently along the hidden units
+        raise ValueError(f"keep must be {'(T, K, B, 1)' if batched else '(T, B, 1)'} = {(*xw.shape[:-1], 1)}; "
+                         f"got {tuple(keep.shape)}")
+    if start is not None and start.shape != weight_hh.shape[:-2] + (H,):
+        raise ValueError(f"start must be {'(K, H)' if batched else '(H,)'} = {(*weight_hh.shape[:-2], H)}; "
+                         f"got {tuple(start.shape)}")
+    out, c_last = _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh, start)
     return (out, c_last) if return_cell else out
