@@ -66,7 +66,7 @@ def advisor_weight(distance: torch.Tensor, alpha: float, threshold: float = 0.0)
     student. Weights below ``threshold`` are set to 0 (the paper's on-policy code uses a small
     bound this way; 0 disables it, as in the paper's CoopNav runs).
     """
-    if alpha < 0:
+    if bool((torch.as_tensor(alpha) < 0).any()):  # a number, or one per draw of a population
         raise ValueError(f"alpha must be >= 0, got {alpha}")
     if not 0.0 <= threshold < 1.0:
         raise ValueError(f"threshold must be in [0, 1), got {threshold}")

@@ -29,24 +29,29 @@ from torch.autograd.function import once_differentiable
 __all__ = ["masked_lstm", "lstm_cell", "reset_state"]
 
 
-def _recurrent_product(xw: torch.Tensor, h: torch.Tensor, weight_hh: torch.Tensor,
+def _recurrent_product(xw: torch.Tensor, h: torch.Tensor, weight_hh_t: torch.Tensor,
                        out: torch.Tensor | None = None) -> torch.Tensor:
-    """``xw + h @ W_hh^T``: one matrix product, or one per draw when ``weight_hh`` is (K, 4H, H)."""
-    if weight_hh.dim() == 2:
-        return torch.addmm(xw, h, weight_hh.t(), out=out)
-    return torch.baddbmm(xw, h, weight_hh.transpose(1, 2), out=out)
+    """``xw + h @ W_hh^T`` from ``W_hh^T`` (H, 4H): one matrix product, or one per draw (K, H, 4H)."""
+    if weight_hh_t.dim() == 2:
+        return torch.addmm(xw, h, weight_hh_t, out=out)
+    return torch.baddbmm(xw, h, weight_hh_t, out=out)
 
 
 def lstm_cell(xw: torch.Tensor, h: torch.Tensor, c: torch.Tensor, weight_hh: torch.Tensor,
-              gates_out: torch.Tensor | None = None, tanh_c_out: torch.Tensor | None = None):
+              gates_out: torch.Tensor | None = None, tanh_c_out: torch.Tensor | None = None,
+              weight_hh_t: torch.Tensor | None = None):
     """One step of ``nn.LSTM``'s cell from the input projection ``xw`` (B, 4H); returns (h, c).
 
     With ``weight_hh`` (K, 4H, H), ``xw`` is (K, B, 4H) and ``h``, ``c`` (K, B, H): K cells at once.
     ``gates_out`` (..., 4H) and ``tanh_c_out`` (..., H), when given, receive the activated gates
     (sigmoid i, sigmoid f, tanh g, sigmoid o) and tanh(c) that the backward pass needs.
+    ``weight_hh_t``: ``weight_hh`` transposed and contiguous, if the caller has it (a batched
+    product runs faster on it than on a transposed view).
     """
     H = h.shape[-1]
-    g = _recurrent_product(xw, h, weight_hh, out=gates_out)
+    if weight_hh_t is None:
+        weight_hh_t = weight_hh.transpose(-1, -2)
+    g = _recurrent_product(xw, h, weight_hh_t, out=gates_out)
     if gates_out is None:
         g = torch.cat([torch.sigmoid(g[..., : 2 * H]), torch.tanh(g[..., 2 * H : 3 * H]),
                        torch.sigmoid(g[..., 3 * H :])], -1)
@@ -87,6 +92,9 @@ class _MaskedLSTM(torch.autograd.Function):
         # the start state's share of each step's entering state, zero where the episode goes on
         start_part = None if start is None else (1.0 - keep) * start.unsqueeze(-2)
         h, c = h0, c0
+        weight_hh_t = weight_hh.transpose(-1, -2)
+        if weight_hh.dim() == 3:  # once per rollout, not once per step
+            weight_hh_t = weight_hh_t.contiguous()
         for t in range(T):
             if start_part is None:
                 h = torch.mul(h, keep[t], out=h_prev[t])
@@ -94,7 +102,8 @@ class _MaskedLSTM(torch.autograd.Function):
             else:
                 h = torch.addcmul(start_part[t], h, keep[t], out=h_prev[t])
                 c = torch.addcmul(start_part[t], c, keep[t], out=c_prev[t])
-            h, c = lstm_cell(xw[t], h, c, weight_hh, gates_out=gates[t], tanh_c_out=tanh_c[t])
+            h, c = lstm_cell(xw[t], h, c, weight_hh, gates_out=gates[t], tanh_c_out=tanh_c[t],
+                             weight_hh_t=weight_hh_t)
             out[t] = h
         ctx.has_start = start is not None
         ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)

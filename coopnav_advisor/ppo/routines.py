@@ -288,6 +288,11 @@ def compose_policy_loss(
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Scalar actor loss (main head + auxiliary head) of one minibatch, and per-sample parts.
 
+    The samples lie along the last dim of ``teacher_actions`` (and of ``actions``, ...; ``logits``
+    one dim more). Leading dims, if any, are independent draws of a population
+    (``coopnav_advisor.ppo.population``): the loss is the sum over them of each draw's own mean,
+    and ``clip`` and ``alpha`` may be tensors with one value per draw (shape (K, 1)).
+
     Returns ``(loss, parts)`` with ``parts`` holding the per-sample ``main``, ``aux``, ``il``,
     ``weight`` (imitation weight per sample) and ``entropy`` tensors, for logging and tests.
     """
@@ -309,8 +314,8 @@ def compose_policy_loss(
         else:  # advisor
             weight = advisor_weight(aux, alpha)
             main = mix_losses(il, rl, weight)
-    loss = main.mean() + (aux.mean() if train_aux else 0.0)
-    return loss, {"main": main, "aux": aux, "il": il, "weight": weight, "entropy": ent}
+    per_draw = main.mean(-1) + (aux.mean(-1) if train_aux else 0.0)
+    return per_draw.sum(), {"main": main, "aux": aux, "il": il, "weight": weight, "entropy": ent}
 
 
 def compose_demo_loss(

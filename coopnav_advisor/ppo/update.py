@@ -37,9 +37,12 @@ class UpdateSettings:
     adv_norm_scope: str  # "rollout" or "minibatch"
 
 
-def normalise(advantages: torch.Tensor) -> torch.Tensor:
-    """(A - mean) / (std + 1e-5), AllenAct's normalisation (sample std)."""
-    return (advantages - advantages.mean()) / (advantages.std() + 1e-5)
+def normalise(advantages: torch.Tensor, dim: tuple[int, ...] | None = None) -> torch.Tensor:
+    """(A - mean) / (std + 1e-5), AllenAct's normalisation (sample std), over all of ``advantages``
+    or, for a population, over ``dim`` (each draw's own statistics)."""
+    if dim is None:
+        return (advantages - advantages.mean()) / (advantages.std() + 1e-5)
+    return (advantages - advantages.mean(dim, keepdim=True)) / (advantages.std(dim, keepdim=True) + 1e-5)
 
 
 def minibatch_groups(num_envs: int, num_minibatches: int, generator: torch.Generator | None = None) -> list[torch.Tensor]:
