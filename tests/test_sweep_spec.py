@@ -141,6 +141,75 @@ def test_coopnav_grid_with_method_axis():
     assert set(COOPNAV_METHODS) == set(parse_spec({"name": "c", "task": "coopnav", "routines": "all"}).routines)
 
 
+def test_several_grids_run_the_trials_of_each():
+    s = parse_spec({"name": "c", "task": "coopnav", "fixed": {"steps": 2000}, "grid": [
+        {"method": ["advisor", "rl"], "visibility": [0.8, 1.6], "seed": [0, 1]},
+        {"method": ["advisor"], "visibility": [1.6], "alpha": [0.01], "seed": [0, 1]}]})
+    trials = s.trials()
+    assert len(trials) == 2 * 2 * 2 + 2 and s.routines == ("advisor", "rl")
+    assert [t.params for t in trials[8:]] == [{"steps": 2000, "visibility": 1.6, "alpha": 0.01, "seed": k}
+                                            for k in (0, 1)]
+    assert all("alpha" not in t.params for t in trials[:8])  # the first grid keeps the default alpha
+    assert set(trials[8].varied) == {"alpha", "seed", "visibility"} and set(trials[0].varied) == {"seed", "visibility"}
+    assert s.grid == {"method": ("advisor", "rl"), "visibility": (0.8, 1.6), "seed": (0, 1), "alpha": (0.01,)}
+    # The first grid's trials are those of the same spec with that grid alone: a sweep can be extended.
+    alone = parse_spec({"name": "c", "task": "coopnav", "fixed": {"steps": 2000},
+                        "grid": {"method": ["advisor", "rl"], "visibility": [0.8, 1.6], "seed": [0, 1]}})
+    assert [t.trial_id for t in alone.trials()] == [t.trial_id for t in trials[:8]]
+    # routines = [...] serves every grid that has no method list.
+    both = parse_spec({"name": "c", "task": "coopnav", "routines": ["dagger"],
+                       "grid": [{"seed": [0, 1]}, {"seed": [2], "visibility": [0.8]}]})
+    assert [(t.routine, t.params) for t in both.trials()] == [
+        ("dagger", {"seed": 0}), ("dagger", {"seed": 1}), ("dagger", {"seed": 2, "visibility": 0.8})]
+
+
+def test_several_grids_in_toml(tmp_path):
+    path = tmp_path / "grids.toml"
+    path.write_text(textwrap.dedent("""
+        name = "two-grids"
+        task = "coopnav"
+        [fixed]
+        steps = 2000
+        [[grid]]
+        method = ["rl"]
+        seed = [0, 1]
+        [[grid]]
+        method = ["advisor"]
+        alpha = [0.01, 1]
+        seed = [0]
+    """))
+    trials = load_spec(path).trials()
+    assert [(t.routine, t.params.get("alpha")) for t in trials] == [("rl", None), ("rl", None),
+                                                                     ("advisor", 0.01), ("advisor", 1.0)]
+    from coopnav_advisor.experiments.sweep import check_spec
+
+    assert check_spec(path) == ("two-grids: 4 trials (1 task(s) x 1 routine(s) x 2 grid points + "
+                                "1 task(s) x 1 routine(s) x 2 grid points)")
+
+
+GRIDS_BAD = [
+    ({"grid": []}, "grid: an empty list of grids"),
+    ({"grid": [{"method": ["rl"], "seed": [0]}, 3]}, "grid[2]: expected a table"),
+    ({"grid": [{"method": ["rl"], "seed": [0]}, {"seed": [1]}]}, "grid[2].method: required in every grid"),
+    ({"grid": [{"method": ["rl"], "seed": [0]}, {"method": ["advisr"]}]}, "grid[2].method: unknown routine 'advisr'"),
+    ({"grid": [{"method": ["rl"]}, {"method": ["rl", "rl"]}]}, "grid[2].method: a value is listed twice"),
+    ({"grid": [{"method": ["rl"], "seed": [0]}, {"method": ["rl"], "sed": [1]}]}, "grid[2].sed: unknown field"),
+    ({"grid": [{"method": ["rl"], "seed": [0]}, {"method": ["rl"], "seed": [1, 1]}]}, "grid[2].seed: a value is listed twice"),
+    ({"routines": ["rl"], "grid": [{"seed": [0]}, {"method": ["rl"]}]}, "routines: give the routines either"),
+    ({"grid": [{"method": ["rl"], "seed": [0, 1]}, {"method": ["rl"], "seed": [1]}]},
+     "trials: coopnav/rl at {\"seed\":1} repeats another trial's config (two grids give the same trial)"),
+    ({"fixed": {"alpha": 1.0}, "grid": [{"method": ["rl"]}, {"method": ["advisor"], "alpha": [0.01]}]},
+     "fixed.alpha: also in [grid]"),
+]
+
+
+@pytest.mark.parametrize("data, message", GRIDS_BAD, ids=[m.split(":")[0] for _, m in GRIDS_BAD])
+def test_bad_grids_get_one_line_naming_the_grid(data, message):
+    with pytest.raises(SpecError) as err:
+        parse_spec({"name": "t", "task": "coopnav", **data}, source="bad.toml")
+    assert "\n" not in str(err.value) and message in str(err.value)
+
+
 BAD = [
     ({"routines": ["advisr"]}, "routines: unknown routine 'advisr'; allowed: ppo, bc,"),
     ({"routines": ["bc"], "fixed": {"totl_steps": 5}}, "fixed.totl_steps: unknown field"),

@@ -17,7 +17,24 @@ CoopNav sweeps (``task = "coopnav"``) use the same keys, with the fields of
 ``coopnav_advisor.maddpg.TrainConfig``; a grid's ``method`` list may stand in for ``routines``:
 ``grid = { method = ["advisor", "dagger"], visibility = [0.8, 1.6], seed = [0, 1, 2] }``.
 
-Trials are every (task, routine, grid point, draw). A trial is what the sweep sets: its
+Several grids (TOML's array of tables) run the trials of each, for comparisons that are not a
+full product, e.g. every method at every visibility plus one method at another alpha::
+
+    [[grid]]
+    method = ["advisor", "rl"]
+    visibility = [0.8, 1.6]
+    seed = [0, 1]
+    [[grid]]                           # only ADVISOR, only at 1.6, at alpha 0.01
+    method = ["advisor"]
+    visibility = [1.6]
+    alpha = [0.01]
+    seed = [0, 1]
+
+Each grid takes its routines from its own ``method`` list (then every grid needs one) or from
+``routines``; a field of a grid's trials that their grid does not set keeps the trainer's default
+(and the others' ``[fixed]`` value). Two grids may not produce the same trial.
+
+Trials are every (task, routine, grid point, draw), grid by grid. A trial is what the sweep sets: its
 ``params`` (fixed fields, the grid point, the drawn values and, for random search, its own
 environment seed). Its identity is a hash of that canonical config, so the same trial has the
 same id in every sweep that contains it. The trainer's defaults are not part of the hash: after
@@ -101,8 +118,22 @@ class SweepSpec:
     sampler: str = "sweep"
     fixed: Mapping[str, Any] = field(default_factory=dict)
     space: Mapping[str, Distribution] = field(default_factory=dict)
-    grid: Mapping[str, tuple] = field(default_factory=dict)
+    #: one grid (``[grid]``) or several (``[[grid]]``); each maps a field (or ``method``) to its values
+    grids: tuple[Mapping[str, tuple], ...] = ({},)
     description: str = ""
+
+    @property
+    def grid(self) -> dict[str, tuple]:
+        """Every grid axis with the values any grid gives it (the one grid, when there is one)."""
+        merged: dict[str, tuple] = {}
+        for grid in self.grids:
+            for key, values in grid.items():
+                merged[key] = merged.get(key, ()) + tuple(v for v in values if v not in merged.get(key, ()))
+        return merged
+
+    def routines_of(self, grid: Mapping[str, tuple]) -> tuple[str, ...]:
+        """The routines one grid runs: its ``method`` list, else the spec's ``routines``."""
+        return tuple(grid["method"]) if "method" in grid else self.routines
 
     def space_for(self, routine: str) -> dict[str, Distribution]:
         """What ``routine`` draws: the paper's space for it (grid tasks) with the spec's changes,
@@ -123,14 +154,17 @@ class SweepSpec:
         return streams
 
     def trials(self) -> list[Trial]:
-        grid_keys = [k for k in self.grid if k != "method"]
-        points = [dict(zip(grid_keys, values)) for values in itertools.product(*(self.grid[k] for k in grid_keys))]
         streams = self._streams() if self.draws is not None else {}
+        return [trial for grid in self.grids for trial in self._grid_trials(grid, streams)]
+
+    def _grid_trials(self, grid: Mapping[str, tuple], streams: dict[str, list[Any]]) -> list[Trial]:
+        grid_keys = [k for k in grid if k != "method"]
+        points = [dict(zip(grid_keys, values)) for values in itertools.product(*(grid[k] for k in grid_keys))]
         trials = []
         for task in self.tasks:
-            for routine in self.routines:
+            for routine in self.routines_of(grid):
                 space = self.space_for(routine)
-                draw_seed = self.draws is not None and "seed" not in self.fixed and "seed" not in self.grid \
+                draw_seed = self.draws is not None and "seed" not in self.fixed and "seed" not in grid \
                     and "seed" not in space
                 varied = tuple(sorted(set(space) | set(grid_keys) | ({"seed"} if draw_seed else set())))
                 for point in points:
@@ -241,33 +275,34 @@ def _parse(data: Mapping[str, Any]) -> SweepSpec:
     fields = trainer.fields()
     hints = typing.get_type_hints(trainer.config_class())
 
-    grid = _table(data, "grid")
-    for key, values in grid.items():
-        if key != "method":
-            _field_key("grid", key, trainer, fields)
-        if not isinstance(values, list) or not values:
-            raise SpecError(f"grid.{key}: expected a non-empty list of values, got {values!r}")
-        if key != "method":
-            values = [_coerce(f"grid.{key}", v, hints[key]) for v in values]
-        if len({canonical_json(v) for v in values}) != len(values):
-            raise SpecError(f"grid.{key}: a value is listed twice")
-        grid[key] = tuple(values)
+    labelled = _grids(data)
+    grids = tuple(_grid(label, table, trainer, fields, hints) for label, table in labelled)
 
-    if "routines" in data and "method" in grid:
+    with_method = [label for (label, _), grid in zip(labelled, grids) if "method" in grid]
+    if "routines" in data and with_method:
         raise SpecError("routines: give the routines either as routines = [...] or as grid.method, not both")
-    if "routines" not in data and "method" not in grid:
-        raise SpecError("routines: required (a list of routine names, or grid.method)")
-    routine_key = "routines" if "routines" in data else "grid.method"
+    if "routines" not in data and len(with_method) < len(grids):
+        if not with_method:
+            raise SpecError("routines: required (a list of routine names, or grid.method)")
+        missing = next(label for (label, _), grid in zip(labelled, grids) if "method" not in grid)
+        raise SpecError(f"{missing}.method: required in every grid when routines = [...] is not given")
     allowed = trainer.routines()
     if data.get("routines") == "all":  # every routine the installed trainer has
         routines = allowed
     elif "routines" in data:
         routines = _names(data, "routines")
+        for routine in routines:
+            if routine not in allowed:
+                raise SpecError(f"routines: unknown routine {routine!r}; allowed: {', '.join(allowed)}")
     else:
-        routines = _names({"grid.method": list(grid["method"])}, "grid.method")
-    for routine in routines:
-        if routine not in allowed:
-            raise SpecError(f"{routine_key}: unknown routine {routine!r}; allowed: {', '.join(allowed)}")
+        per_grid = []
+        for (label, _), grid in zip(labelled, grids):
+            names = _names({f"{label}.method": list(grid["method"])}, f"{label}.method")
+            for routine in names:
+                if routine not in allowed:
+                    raise SpecError(f"{label}.method: unknown routine {routine!r}; allowed: {', '.join(allowed)}")
+            per_grid.extend(names)
+        routines = tuple(dict.fromkeys(per_grid))  # every grid's routines, in the order first named
 
     draws = _int(data, "draws", None, minimum=1)
     seed = _int(data, "seed", 0)
@@ -276,6 +311,7 @@ def _parse(data: Mapping[str, Any]) -> SweepSpec:
         raise SpecError(f"sampler: unknown sampler {sampler!r}; allowed: {', '.join(SAMPLERS)}")
 
     fixed = _table(data, "fixed")
+    grid = {key: values for g in grids for key, values in g.items()}  # every grid axis
     for key, value in fixed.items():
         _field_key("fixed", key, trainer, fields)
         if key in grid:
@@ -310,9 +346,38 @@ def _parse(data: Mapping[str, Any]) -> SweepSpec:
         raise SpecError("sampler: \"released\" reproduces the released grid-task search; CoopNav has none")
 
     spec = SweepSpec(name=name, tasks=tasks, routines=routines, trainer=trainer, draws=draws, seed=seed,
-                     sampler=sampler, fixed=fixed, space=space, grid=grid, description=description)
+                     sampler=sampler, fixed=fixed, space=space, grids=grids, description=description)
     _check_trials(spec)
     return spec
+
+
+def _grids(data: Mapping[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """The spec's grids with the names errors call them by: ``grid`` for one ``[grid]`` table,
+    ``grid[1]``, ``grid[2]``, ... for the tables of ``[[grid]]``."""
+    value = data.get("grid", {})
+    if isinstance(value, list):
+        if not value:
+            raise SpecError("grid: an empty list of grids; give one [[grid]] table per grid, or leave grid out")
+        if len(value) == 1:
+            return [("grid", _table({"grid": value[0]}, "grid"))]
+        return [(f"grid[{i}]", _table({f"grid[{i}]": table}, f"grid[{i}]")) for i, table in enumerate(value, 1)]
+    return [("grid", _table(data, "grid"))]
+
+
+def _grid(label: str, grid: dict[str, Any], trainer: Trainer, fields: Mapping[str, Any],
+          hints: Mapping[str, Any]) -> dict[str, tuple]:
+    """One grid's axes, checked and coerced to the fields' types."""
+    for key, values in grid.items():
+        if key != "method":
+            _field_key(label, key, trainer, fields)
+        if not isinstance(values, list) or not values:
+            raise SpecError(f"{label}.{key}: expected a non-empty list of values, got {values!r}")
+        if key != "method":
+            values = [_coerce(f"{label}.{key}", v, hints[key]) for v in values]
+        if len({canonical_json(v) for v in values}) != len(values):
+            raise SpecError(f"{label}.{key}: a value is listed twice")
+        grid[key] = tuple(values)
+    return grid
 
 
 def _distribution(key: str, value: Any) -> Distribution:
@@ -328,7 +393,9 @@ def _check_trials(spec: SweepSpec) -> None:
     seen: dict[str, Trial] = {}
     for trial in trials:
         if trial.trial_id in seen:
-            raise SpecError(f"trials: {trial.task}/{trial.routine} draw {trial.draw} repeats another trial's config")
+            where = f"draw {trial.draw}" if trial.draw is not None else f"at {canonical_json(dict(trial.params))}"
+            raise SpecError(f"trials: {trial.task}/{trial.routine} {where} repeats another trial's config"
+                            + (" (two grids give the same trial)" if len(spec.grids) > 1 else ""))
         seen[trial.trial_id] = trial
     checked = set()
     for trial in trials:

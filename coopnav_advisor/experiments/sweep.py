@@ -24,12 +24,13 @@ import csv
 import fcntl
 import io
 import json
+import math
 import os
 import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 from coopnav_advisor.checkpoint import atomic_write_bytes, atomic_write_json
 from coopnav_advisor.experiments.executors import LocalExecutor, default_jobs_and_threads, lock_holder, parse_jsonl
@@ -95,8 +96,14 @@ def load_plan(out: str | Path) -> dict[str, Any]:
     return plan
 
 
-def trials_table(trials: list[Trial], records: dict[str, dict[str, Any]]) -> tuple[list[str], list[dict[str, Any]]]:
-    """Columns and rows of trials.csv for the finished ``trials`` (plan order, then step)."""
+def trials_table(trials: list[Trial], records: dict[str, dict[str, Any]],
+                 grid_axes: Iterable[str] = ()) -> tuple[list[str], list[dict[str, Any]]]:
+    """Columns and rows of trials.csv for the finished ``trials`` (plan order, then step).
+
+    A varied name that a trial does not set is blank when it is a drawn hyperparameter (its
+    routine does not search it) and, when it is one of ``grid_axes`` (an axis of another of the
+    spec's grids), the value the trial's config had."""
+    grid_axes = set(grid_axes)
     varied = sorted({name for t in trials for name in t.varied if name != "seed"})
     report_fields = sorted({f for t in trials for f in trainer_for(t.task).report_fields} - set(varied))
     metric_columns: list[str] = []
@@ -108,7 +115,7 @@ def trials_table(trials: list[Trial], records: dict[str, dict[str, Any]]) -> tup
         config = record["config"]
         head = {"task": trial.task, "routine": trial.routine, "trial_id": trial.trial_id,
                 "draw": "" if trial.draw is None else trial.draw, "seed": config.get("seed", "")}
-        head.update({k: trial.params.get(k, "") for k in varied})  # blank: this routine does not draw it
+        head.update({k: trial.params.get(k, config.get(k, "") if k in grid_axes else "") for k in varied})
         head.update({k: trial.params.get(k, config.get(k, "")) for k in report_fields})
         for point in record["curve"]:
             for key in point:
@@ -118,8 +125,9 @@ def trials_table(trials: list[Trial], records: dict[str, dict[str, Any]]) -> tup
     return ID_COLUMNS + varied + report_fields + ["step", "reward"] + metric_columns, rows
 
 
-def write_trials_csv(out: Path, trials: list[Trial], records: dict[str, dict[str, Any]]) -> Path:
-    columns, rows = trials_table(trials, records)
+def write_trials_csv(out: Path, trials: list[Trial], records: dict[str, dict[str, Any]],
+                     grid_axes: Iterable[str] = ()) -> Path:
+    columns, rows = trials_table(trials, records, grid_axes)
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, columns, extrasaction="ignore", lineterminator="\n")
     writer.writeheader()
@@ -204,16 +212,16 @@ def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, thre
                  "(trials both share are kept)")
         if Path(spec_path).resolve() != (out / SPEC_COPY).resolve():
             atomic_write_bytes(out / SPEC_COPY, text.encode())
+        grid_axes = [k for k in spec.grid if k != "method"]
         atomic_write_json(out / PLAN, {"name": spec.name, "description": spec.description, "trainer": spec.trainer.name,
-                                       "runs": "runs", "grid": [k for k in spec.grid if k != "method"],
-                                       "trials": [t.to_json() for t in trials]})
+                                       "runs": "runs", "grid": grid_axes, "trials": [t.to_json() for t in trials]})
         records = load_records(out, repair=True)
         _read_jsonl(out / FAILURES, repair=True)
         todo = [t for t in trials if t.trial_id not in records]
         result = SweepRun(total=len(trials), done=len(trials) - len(todo))
         echo(f"{spec.name}: {len(trials)} trials, {result.done} done, {len(todo)} to run on "
              f"{executor.describe()} ({threads} thread{'s' * (threads > 1)} each)")
-        write_trials_csv(out, trials, records)
+        write_trials_csv(out, trials, records, grid_axes)
         for trial, outcome in executor.run(todo, str(runs_root), threads):
             if isinstance(outcome, BaseException):
                 message = _one_line(outcome)
@@ -232,7 +240,7 @@ def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, thre
             records[trial.trial_id] = record
             result.done += 1
             result.ran += 1
-            write_trials_csv(out, trials, records)
+            write_trials_csv(out, trials, records, grid_axes)
             final = outcome.curve[-1]["reward"] if outcome.curve else float("nan")
             how = "resumed, " if outcome.resumed else "" if outcome.trained else "already finished, "
             echo(f"[{result.done}/{result.total}] {trial.dir_name}: final reward {final:.3f} "
@@ -335,9 +343,12 @@ def watch_status(out: str | Path, every: float, echo: Callable[[str], None] = pr
 def check_spec(spec_path: str | Path) -> str:
     """One line saying what the spec would run (or raise ``SpecError``)."""
     spec = load_spec(spec_path)
-    trials = spec.trials()
-    points = len(trials) // (len(spec.tasks) * len(spec.routines) * (spec.draws or 1))
-    return (f"{spec.name}: {len(trials)} trials ({len(spec.tasks)} task(s) x {len(spec.routines)} routine(s)"
-            + (f" x {points} grid points" if points > 1 else "") + (f" x {spec.draws} draws" if spec.draws else "")
-            + ")")
+    parts = []
+    for grid in spec.grids:
+        routines = spec.routines_of(grid)
+        points = math.prod(len(v) for k, v in grid.items() if k != "method")
+        parts.append(f"{len(spec.tasks)} task(s) x {len(routines)} routine(s)"
+                     + (f" x {points} grid points" if points > 1 else "")
+                     + (f" x {spec.draws} draws" if spec.draws else ""))
+    return f"{spec.name}: {len(spec.trials())} trials ({' + '.join(parts)})"
 
