@@ -1,7 +1,7 @@
 """Learning curves of CoopNav runs: reward against environment steps, as the paper's Fig. A.6.
 
-Runs are found from their ``config.json`` + ``metrics.csv`` and grouped by (visibility, method);
-each group is drawn as the mean over its seeds with a band of one sample standard deviation
+Runs are found from their ``config.json`` + ``metrics.csv`` and grouped by (visibility, method,
+and for ADVISOR its alpha); each group is drawn as the mean over its seeds with a band of one sample standard deviation
 (ddof = 1; no band for a single seed), and the teacher's level as a dashed line. Runs of different lengths are compared on the steps they share.
 A run that has neither ``done.json`` nor an evaluation at its configured steps (still training,
 or stopped) is unfinished: the legend names it with its last step, and the table marks it.
@@ -33,6 +33,7 @@ class Run:
     steps: np.ndarray
     returns: np.ndarray
     finished: bool = True
+    alpha: float | None = None  # ADVISOR's temperature (None for the other methods)
 
 
 @dataclass
@@ -40,6 +41,7 @@ class Group:
     method: str
     visibility: float
     runs: list[Run]
+    alpha: float | None = None  # ADVISOR's temperature (None for the other methods)
 
     def curve(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Steps shared by every run, and the mean and sample sd over runs at those steps."""
@@ -47,13 +49,21 @@ class Group:
         table = np.array([[r.returns[list(r.steps).index(s)] for s in shared] for r in self.runs])
         return np.array(shared), table.mean(axis=0), sample_sd(table, axis=0)
 
+    def averaged(self) -> "Group":
+        """The runs the drawn mean is over: the finished ones, or all when none has finished (a
+        finished seed's curve is not cut short by one still running)."""
+        finished = [r for r in self.runs if r.finished]
+        return Group(self.method, self.visibility, finished, self.alpha) if finished else self
+
     def label(self) -> str:
-        """Legend text: method, seeds, and any unfinished run with its last step."""
-        text = f"{METHOD_LABELS.get(self.method, self.method)} (n={len(self.runs)})"
+        """Legend text: method, the seeds of the mean, and any unfinished run with its last step
+        (drawn dashed on its own when the mean is over the finished runs)."""
+        name = METHOD_LABELS.get(self.method, self.method)
+        text = f"{name}{'' if self.alpha is None else f' alpha {self.alpha:g}'} (n={len(self.averaged().runs)})"
         unfinished = [r for r in self.runs if not r.finished]
         if unfinished:
-            text += "; unfinished: " + ", ".join(
-                f"seed {r.seed} at step {int(r.steps[-1]):,}" for r in unfinished)
+            text += ("; unfinished" + (", dashed" if len(unfinished) < len(self.runs) else "") + ": "
+                     + ", ".join(f"seed {r.seed} at step {int(r.steps[-1]):,}" for r in unfinished))
         return text
 
     def value_at(self, step: int) -> tuple[float, float] | None:
@@ -84,7 +94,7 @@ def find_runs(paths: list[str | Path]) -> list[Run]:
         candidates = [given] if (given / "metrics.csv").is_file() else sorted(
             p.parent for p in given.rglob("metrics.csv"))
         for run_dir in candidates:
-            run = _load_run(run_dir)
+            run = load_run(run_dir)
             if run is not None:
                 runs.append(run)
     if not runs:
@@ -95,7 +105,8 @@ def find_runs(paths: list[str | Path]) -> list[Run]:
     return runs
 
 
-def _load_run(run_dir: Path) -> Run | None:
+def load_run(run_dir: Path) -> Run | None:
+    """The run in ``run_dir`` (config.json + metrics.csv), or None when it holds no CoopNav evaluation."""
     config_path = run_dir / "config.json"
     if not config_path.is_file():
         return None
@@ -108,7 +119,12 @@ def _load_run(run_dir: Path) -> Run | None:
         return None
     return Run(run_dir, config["method"], float(config["visibility"]), int(config.get("seed", 0)),
                np.array([int(r["step"]) for r in rows]), np.array([float(r["return_mean"]) for r in rows]),
-               finished=_finished(run_dir, config, int(rows[-1]["step"])))
+               finished=_finished(run_dir, config, int(rows[-1]["step"])), alpha=advisor_alpha(config))
+
+
+def advisor_alpha(config: dict) -> float | None:
+    """ADVISOR's alpha in a run's config; None for the other methods (they do not use it)."""
+    return float(config["alpha"]) if config.get("method") == "advisor" and "alpha" in config else None
 
 
 def _finished(run_dir: Path, config: dict, last_step: int) -> bool:
@@ -118,12 +134,32 @@ def _finished(run_dir: Path, config: dict, last_step: int) -> bool:
 
 
 def group_runs(runs: list[Run]) -> list[Group]:
-    groups: dict[tuple[float, str], list[Run]] = defaultdict(list)
+    """Runs grouped by (visibility, method, alpha), in visibility, then METHOD_ORDER, then alpha
+    order (ADVISOR runs of different alphas are different groups)."""
+    groups: dict[tuple[float, str, float | None], list[Run]] = defaultdict(list)
     for run in runs:
-        groups[(run.visibility, run.method)].append(run)
+        groups[(run.visibility, run.method, run.alpha)].append(run)
     order = {m: i for i, m in enumerate(METHOD_ORDER)}
-    keys = sorted(groups, key=lambda k: (k[0], order.get(k[1], len(order)), k[1]))
-    return [Group(method, vis, sorted(groups[(vis, method)], key=lambda r: r.seed)) for vis, method in keys]
+    keys = sorted(groups, key=lambda k: (k[0], order.get(k[1], len(order)), k[1], -math.inf if k[2] is None else k[2]))
+    return [Group(method, vis, sorted(groups[(vis, method, alpha)], key=lambda r: r.seed), alpha)
+            for vis, method, alpha in keys]
+
+
+#: Colours of ADVISOR at alphas other than the released 0.4 (which keeps the method's colour).
+OTHER_ALPHA_COLORS = ["#dd8452", "#8172b3", "#937860", "#da8bc3", "#64b5cd"]
+
+
+def group_color(group: Group, groups: list[Group]) -> str | None:
+    """The group's line colour: its method's; ADVISOR at another alpha than the released one gets
+    one of OTHER_ALPHA_COLORS (the same alpha the same colour in every panel of ``groups``)."""
+    from coopnav_advisor.maddpg.learner import LearnerSettings
+
+    released = LearnerSettings().alpha
+    if group.method != "advisor" or group.alpha is None or math.isclose(group.alpha, released):
+        return METHOD_COLORS.get(group.method)
+    others = sorted({g.alpha for g in groups if g.method == "advisor" and g.alpha is not None
+                     and not math.isclose(g.alpha, released)})
+    return OTHER_ALPHA_COLORS[others.index(group.alpha) % len(OTHER_ALPHA_COLORS)]
 
 
 def teacher_level(teacher: str | Path | None = None) -> float | None:
@@ -149,21 +185,31 @@ def teacher_return_at(visibility: float, teacher: str | Path | None = None,
 
 
 def plot_groups(groups: list[Group], out: str | Path, teacher_return: float | None = None,
-                title: str | None = None, teacher_at: dict[float, float] | None = None) -> Path:
+                title: str | None = None, teacher_at: dict[float, float] | None = None,
+                columns: int | None = None) -> Path:
+    """One panel per visibility (``columns`` panels a row; default all in one row): each group's
+    mean ± sample sd over its seeds, the teacher's level dashed, the teacher acting at the
+    panel's visibility dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     visibilities = sorted({g.visibility for g in groups})
-    fig, axes = plt.subplots(1, len(visibilities), figsize=(5.5 * len(visibilities), 4.2), squeeze=False)
-    for ax, vis in zip(axes[0], visibilities):
+    cols = min(len(visibilities), columns or len(visibilities))
+    rows = math.ceil(len(visibilities) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.5 * cols, 4.2 * rows), squeeze=False)
+    for ax in axes.flat[len(visibilities):]:
+        ax.set_visible(False)
+    for ax, vis in zip(axes.flat, visibilities):
         for group in (g for g in groups if g.visibility == vis):
-            steps, mean, std = group.curve()
-            color = METHOD_COLORS.get(group.method)
-            label = group.label()
-            ax.plot(steps / 1e6, mean, color=color, label=label, lw=1.8)
+            averaged = group.averaged()
+            steps, mean, std = averaged.curve()
+            color = group_color(group, groups)
+            ax.plot(steps / 1e6, mean, color=color, label=group.label(), lw=1.8)
             ax.fill_between(steps / 1e6, mean - std, mean + std, color=color, alpha=0.18, lw=0)
+            for run in (r for r in group.runs if not r.finished and averaged.runs is not group.runs):
+                ax.plot(run.steps / 1e6, run.returns, color=color, lw=0.9, ls="--")
         if teacher_return is not None:
             ax.axhline(teacher_return, color="black", ls="--", lw=1.2,
                        label=f"teacher, full visibility ({teacher_return:.0f})")
@@ -193,8 +239,9 @@ def summary_table(groups: list[Group], early_step: int = 200_000) -> str:
         early = g.value_at(early_step)
         fmt = lambda v: "n/a" if v is None else f"{v[0]:8.1f} ± {v[1]:5.1f}"
         vis = "inf" if math.isinf(g.visibility) else f"{g.visibility:g}"
+        method = g.method if g.alpha is None else f"{g.method} a={g.alpha:g}"
         unfinished = ",".join(f"seed {r.seed}" for r in g.runs if not r.finished) or "-"
-        lines.append(f"{vis:>10}  {g.method:<14} {len(g.runs):>5}  {fmt(final):>16}  {fmt(early):>16}  "
+        lines.append(f"{vis:>10}  {method:<14} {len(g.runs):>5}  {fmt(final):>16}  {fmt(early):>16}  "
                      f"{final_step:>10}  {unfinished}")
     return "\n".join(lines)
 

@@ -125,7 +125,8 @@ def test_plot_marks_unfinished_runs(tmp_path, capsys) -> None:
     (stopped / "done.json").unlink()
     (group,) = group_runs(find_runs([tmp_path / "runs"]))
     assert [r.finished for r in group.runs] == [True, False]
-    assert group.label() == "RL (MADDPG+PIC) (n=2); unfinished: seed 1 at step 1,000"
+    assert group.label() == "RL (MADDPG+PIC) (n=1); unfinished, dashed: seed 1 at step 1,000"
+    assert [r.seed for r in group.averaged().runs] == [0]  # the mean is over the finished run
     assert summary_table([group]).splitlines()[-1].endswith("seed 1")
     # a committed copy (config + metrics, no done.json) that reached its steps counts as finished
     (finished / "done.json").unlink()

@@ -143,11 +143,12 @@ def test_a_tiny_coopnav_grid_sweep_and_its_report(tmp_path):
     assert sorted({int(r["step"]) for r in rows}) == [0, 500, 1000]
     run_dir = next((out / "runs").glob("coopnav-advisor-*"))
     assert (run_dir / "done.json").is_file()
-    paths = report(out)
-    assert [p.name for p in paths] == ["table.md", "coopnav_curves.png"]
+    paths = report(out, teacher_episodes=20)  # Fig. A.6's report (tests/test_coopnav_fig_a6.py checks it by hand)
+    assert [p.name for p in paths] == ["table.md", "table.csv", "panel_vis0.8.png", "panel_vis1.6.png", "fig_a6.png"]
     table = (out / "table.md").read_text()
     finals = [float(r["reward"]) for r in rows if r["routine"] == "advisor" and r["visibility"] == "1.6"
               and r["step"] == "1000"]
-    line = next(l for l in table.splitlines() if l.startswith("| 1.6 | advisor |"))
-    assert f"{np.mean(finals):.1f} ± {np.std(finals, ddof=1):.1f}" in line and line.endswith("-403.5 |")
-    assert (out / "coopnav_curves.png").read_bytes()[:8] == PNG
+    line = next(l for l in table.splitlines() if l.startswith("| 1.6 | ADVISOR (alpha 0.4) |"))
+    assert f"| 2 / 2 | {np.mean(finals):.1f} ± {np.std(finals, ddof=1):.1f} (n=2) | n/a |" in line
+    assert line.endswith("| -403.5 | - |")
+    assert (out / "fig_a6.png").read_bytes()[:8] == PNG

@@ -2,7 +2,7 @@
 
     advisor-sweep run SPEC --out DIR [--jobs N] [--threads T] [--ray [ADDRESS]]
     advisor-sweep status DIR [--watch SECONDS]
-    advisor-sweep report DIR
+    advisor-sweep report DIR [--report-dir OUT]
 
 Every flag is a field of the dataclasses below (``coopnav_advisor.config_cli``).
 """
@@ -44,12 +44,15 @@ class StatusOptions:
 
 @dataclass
 class ReportOptions:
-    """Write table.md, expected_max_vs_steps.png, expected_max_vs_budget.png and aggregates.md from trials.csv."""
+    """Write the sweep's reports: table.md, expected_max_vs_steps.png, expected_max_vs_budget.png and
+    aggregates.md from trials.csv; for a CoopNav sweep, Fig. A.6's panels, fig_a6.png, table.md and table.csv."""
 
     out: str = field(metadata={"positional": True, "help": "the sweep's output directory"})
+    report_dir: Optional[str] = None  # write the reports here (default: the sweep's directory)
     m: int = 10  # hyperparameter draws a user can afford: the table's and curves' expected max of m
     reps: int = 500  # bootstrap resamples for the bands
     seed: int = 0  # seed of the bootstrap
+    teacher_episodes: int = 1000  # CoopNav: episodes of the teacher acting at each visibility
 
 
 COMMANDS = {"run": RunOptions, "status": StatusOptions, "report": ReportOptions}
@@ -94,7 +97,8 @@ def _status(options: StatusOptions) -> int:
 def _report(options: ReportOptions) -> int:
     from coopnav_advisor.experiments.report import report
 
-    for path in report(options.out, m=options.m, reps=options.reps, seed=options.seed):
+    for path in report(options.out, m=options.m, reps=options.reps, seed=options.seed, report_dir=options.report_dir,
+                       teacher_episodes=options.teacher_episodes):
         print(f"wrote {path}")
     return 0
 

@@ -6,12 +6,21 @@ routines when the best of 10 random hyperparameter draws is kept, after about 30
 result files with ``stats.expected_max(final rewards, 10)``, the PoisonedDoors column comes out
 the same to the two digits printed.
 
-``COOPNAV_VIS_1_6``: the paper's evaluation of its CoopNav students at visibility 1.6.
+``COOPNAV_VIS_1_6``: the paper's evaluation of its CoopNav students at visibility 1.6, the only
+CoopNav numbers the paper prints (docs/coopnav_reference.md). Fig. A.6 (the students at
+visibilities 0.8, 1.2, 1.8 and 2.0, four seeds) is a figure only: the appendix gives no number for
+it, beyond its claim that ADVISOR does most of its learning within 0.2M steps.
+
+``COOPNAV_TEACHER_REFERENCE``: the released full-visibility teacher, evaluated under the paper's
+protocol, at full visibility and acting at visibility 1.6 ("about", docs/coopnav_reference.md).
 """
 
 from __future__ import annotations
 
-__all__ = ["TABLE_A5", "TABLE_A5_ORDER", "TASK_TITLES", "ROUTINE_LABELS", "COOPNAV_VIS_1_6"]
+import math
+
+__all__ = ["TABLE_A5", "TABLE_A5_ORDER", "TASK_TITLES", "ROUTINE_LABELS", "COOPNAV_VIS_1_6",
+           "COOPNAV_TEACHER_REFERENCE"]
 
 #: Table A.5's row order (its routine numbering differs from Table A.2's).
 TABLE_A5_ORDER = ("ppo", "bc", "dagger", "bc_tf1", "bc_ppo", "bc_then_ppo", "dagger_then_ppo", "bc_tf1_then_ppo",
@@ -52,3 +61,6 @@ ROUTINE_LABELS = {"ppo": "PPO", "bc": "BC", "dagger": "DAgger (†)", "bc_tf1": 
 
 #: The paper's evaluation script at visibility 1.6 (mean episode return over its evaluation).
 COOPNAV_VIS_1_6 = {"advisor": -403.5, "dagger": -413.3, "bc_rl_static": -423.4, "rl": -451.1}
+
+#: The released teacher: visibility -> about its mean episode return (math.inf: full visibility).
+COOPNAV_TEACHER_REFERENCE = {math.inf: -385.0, 1.6: -425.0}

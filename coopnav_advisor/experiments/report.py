@@ -14,10 +14,10 @@ Random-search sweeps (the grid tasks) get the paper's statistics (appendix A.9):
   that a draw of ADVISOR beats a draw of each other routine. These describe a routine under
   random hyperparameters, not its best draw.
 
-CoopNav sweeps (a grid over methods, visibilities and seeds) get ``table.md`` (final return per
-visibility and method: mean and sample standard deviation over seeds, the paper's numbers at
-visibility 1.6) and ``coopnav_curves.png``, drawn by ``coopnav_advisor.plotting`` as
-``coopnav-plot`` draws it (mean ± sd over seeds, one panel per visibility, as Fig. A.6).
+CoopNav sweeps (a grid over methods, visibilities and seeds) get Fig. A.6's report instead:
+``coopnav_sweep_report`` (one panel per visibility with the teacher's levels, all panels in
+``fig_a6.png``, ``table.md`` and ``table.csv`` of the final return and the return at 0.2M
+steps with the seeds of each cell and the unfinished runs, ADVISOR's alphas compared).
 
 Grid axes other than the seed (a Lighthouse view radius, say) split a task into one column per
 value.
@@ -28,14 +28,13 @@ from __future__ import annotations
 import csv
 import math
 import warnings
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from coopnav_advisor.experiments.paper import COOPNAV_VIS_1_6, ROUTINE_LABELS, TABLE_A5, TABLE_A5_ORDER, TASK_TITLES
+from coopnav_advisor.experiments.paper import ROUTINE_LABELS, TABLE_A5, TABLE_A5_ORDER, TASK_TITLES
 from coopnav_advisor.experiments.stats import bootstrap_expected_max, expected_max, expected_max_curve
 from coopnav_advisor.experiments.sweep import TRIALS_CSV, SweepError, load_plan
 
@@ -258,41 +257,18 @@ def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> 
     return "\n".join(lines) + "\n"
 
 
-def _coopnav_report(out: Path) -> list[Path]:
-    from coopnav_advisor import plotting
-
-    runs = []
-    by_trial: dict[str, list[dict]] = defaultdict(list)
-    with open(out / TRIALS_CSV, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for row in rows:
-        by_trial[row["trial_id"]].append(row)
-    for trial_rows in by_trial.values():
-        first = trial_rows[0]
-        runs.append(plotting.Run(out, first["routine"], float(first["visibility"]), int(first["seed"]),
-                                 np.array([int(r["step"]) for r in trial_rows]),
-                                 np.array([float(r["reward"]) for r in trial_rows])))
-    coop_groups = plotting.group_runs(runs)
-    figure = plotting.plot_groups(coop_groups, out / "coopnav_curves.png")
-    lines = ["| visibility | method | seeds | final return (mean ± sd) | paper (vis 1.6) |", "|---|---|---|---|---|"]
-    for g in coop_groups:
-        finals = np.array([r.returns[-1] for r in g.runs])
-        sd = finals.std(ddof=1) if len(finals) > 1 else 0.0
-        paper = COOPNAV_VIS_1_6.get(g.method) if g.visibility == 1.6 else None
-        vis = "inf" if math.isinf(g.visibility) else f"{g.visibility:g}"
-        lines.append(f"| {vis} | {g.method} | {len(finals)} | {finals.mean():.1f} ± {sd:.1f} | "
-                     f"{'' if paper is None else paper} |")
-    lines += ["", "± is the sample standard deviation over seeds (ddof = 1)."]
-    (out / "table.md").write_text("\n".join(lines) + "\n")
-    return [out / "table.md", figure]
-
-
-def report(out: str | Path, m: int = 10, reps: int = 500, seed: int = 0) -> list[Path]:
-    """Write the sweep's reports into ``out`` (see the module docstring); return their paths."""
+def report(out: str | Path, m: int = 10, reps: int = 500, seed: int = 0, report_dir: str | Path | None = None,
+           teacher_episodes: int = 1000) -> list[Path]:
+    """Write the reports of the sweep in ``out`` into ``report_dir`` (default ``out``; see the
+    module docstring); return their paths. ``teacher_episodes``: CoopNav's teacher evaluations."""
     out = Path(out)
+    if load_plan(out).get("trainer") == "coopnav":
+        from coopnav_advisor.experiments.coopnav_sweep_report import coopnav_report
+
+        return coopnav_report(out, report_dir, teacher_episodes=teacher_episodes)
     plan, groups = load_groups(out)
-    if plan.get("trainer") == "coopnav":
-        return _coopnav_report(out)
+    out = Path(report_dir) if report_dir is not None else out
+    out.mkdir(parents=True, exist_ok=True)
     table = table_markdown(groups, m)
     note = (f"\n\nA cell: expected max over m = {m} random hyperparameter draws of the final validation reward, "
             "estimated from all n draws (an unbiased U-statistic); paper: appendix Table A.5 (about 300k steps "

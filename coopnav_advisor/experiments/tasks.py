@@ -138,7 +138,7 @@ COOPNAV = Trainer(
     reserved=("method", "torch_threads"),
     budget_field="steps", done_file="done.json", checkpoint_file="checkpoint.pt",
     curve_file="metrics.csv", reward_column="return_mean",
-    metric_columns=("return_std", "mpe2_return", "collisions", "covered", "wall_time"),
+    metric_columns=("return_std", "mpe2_return", "collisions", "covered", "advisor_weight", "wall_time"),
     report_fields=("visibility",),
 )
 
