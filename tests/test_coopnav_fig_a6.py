@@ -78,7 +78,8 @@ WEIGHTS = {0.4: [0.5, 0.7, 0.6, 0.9], 0.01: [0.99, 0.99, 0.99, 0.997]}  # ADVISO
 
 
 def _write_run(run_dir: Path, config: TrainConfig, returns: list[float]) -> None:
-    """A run directory as ``coopnav-train`` leaves it: config.json, metrics.csv, done.json when finished."""
+    """A run directory as ``coopnav-train`` leaves it: config.json, metrics.csv, a checkpoint, done.json
+    when finished."""
     run_dir.mkdir(parents=True)
     (run_dir / "config.json").write_text(json.dumps(config.to_json()))
     with open(run_dir / "metrics.csv", "w", newline="") as f:
@@ -91,6 +92,7 @@ def _write_run(run_dir: Path, config: TrainConfig, returns: list[float]) -> None
                              "collisions": 0.5, "covered": 1.5, "critic_loss": "" if i == 0 else 1.0,
                              "actor_loss": "" if i == 0 else 2.0, "imitation": "", "advisor_weight": weight,
                              "q": "" if i == 0 else -15.0, "beta": 0.0, "lr": config.lr})
+    (run_dir / "checkpoint.pt").write_bytes(b"not for git")
     if len(returns) == len(STEPS):
         (run_dir / DONE).write_text(json.dumps({"step": STEPS[-1], "wall_time": 30.0}))
 
@@ -139,9 +141,16 @@ def test_report_of_a_synthetic_sweep(synthetic_sweep, tmp_path, capsys):
     assert cli.main(["report", str(synthetic_sweep), "--report-dir", str(dest), "--teacher-episodes", "50"]) == 0
     written = {Path(line.split("wrote ")[1]).name for line in capsys.readouterr().out.splitlines()}
     assert written == {"table.md", "table.csv", "panel_vis0.8.png", "panel_vis1.6.png", "alpha_vis1.6.png",
-                       "fig_a6.png"}
-    for name in written - {"table.md", "table.csv"}:
+                       "fig_a6.png", "runs"}
+    for name in written - {"table.md", "table.csv", "runs"}:
         assert (dest / name).read_bytes()[:8] == PNG
+    # The runs' small files are copied beside the report (not the checkpoints), which reads them again.
+    stopped = next(p for p in (synthetic_sweep / "runs").iterdir() if (p / "metrics.csv").is_file()
+                   and not (p / DONE).is_file())
+    assert sorted(p.name for p in (dest / "runs" / stopped.name).iterdir()) == ["config.json", "metrics.csv"]
+    assert len(list((dest / "runs").glob("*/metrics.csv"))) == 13 and not list(dest.rglob("checkpoint*"))
+    report(dest, report_dir=tmp_path / "again", teacher_episodes=50)
+    assert (tmp_path / "again" / "table.csv").read_text() == (dest / "table.csv").read_text()
 
     table = _csv_rows(dest / "table.csv")
     rl = table[("0.8", "rl", "")]  # finals -500, -510, -520; at 0.2M -550, -560, -570; all from -700

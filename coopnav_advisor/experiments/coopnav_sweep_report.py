@@ -13,7 +13,10 @@ so that a sweep still running can be reported. It writes into OUT (default DIR):
   the return at 0.2M steps (mean ± sample sd, with the number of seeds in each cell), how much of
   the learning from step 0 to the end was done by 0.2M, the paper's value where it gives one, and
   which seeds are unfinished; the teacher's rows; and, where ADVISOR ran at several alphas at one
-  visibility, their comparison (also ``alpha_vis<V>.png``).
+  visibility, their comparison (also ``alpha_vis<V>.png``);
+- when OUT is not DIR: a copy of the sweep's ``spec.toml``, ``plan.json``, ``records.jsonl`` and
+  ``trials.csv``, and of each run's small files (``runs/<trial>/``: config.json, metrics.csv,
+  actor.pt + .json, done.json; no checkpoints), so that OUT can be committed and reported again.
 
 Cells: the final return is the last evaluation of each finished seed (unfinished seeds are left
 out and named); the return at 0.2M is the last evaluation at or before 0.2M steps of every seed
@@ -28,6 +31,7 @@ import csv
 import io
 import json
 import math
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -46,6 +50,10 @@ EARLY_STEP = 200_000  # the paper's claim: ADVISOR does most of its learning by 
 CSV_COLUMNS = ["visibility", "method", "alpha", "seeds_planned", "seeds_finished", "final_mean", "final_sd",
                "final_n", "early_mean", "early_sd", "early_n", "learned_by_early", "advisor_weight", "paper_final",
                "unfinished"]
+
+
+SWEEP_FILES = ("spec.toml", "plan.json", "records.jsonl", "trials.csv")
+RUN_FILES = ("config.json", "metrics.csv", "actor.pt", "actor.json", "done.json")
 
 
 @dataclass
@@ -262,12 +270,30 @@ def _alpha_markdown(rows: list[Row]) -> list[str]:
     return lines
 
 
+def copy_small_files(out: str | Path, dest: str | Path) -> Path:
+    """Copy the sweep's own files and every run's small files (see the module docstring) from the
+    sweep directory ``out`` into ``dest``; return ``dest / "runs"``."""
+    out, dest = Path(out), Path(dest)
+    for name in SWEEP_FILES:
+        if (out / name).is_file():
+            shutil.copyfile(out / name, dest / name)
+    runs = load_plan(out).get("runs", "runs")
+    for trial in load_plan(out)["trials"]:
+        source = out / runs / trial.dir_name
+        for name in RUN_FILES:
+            if (source / name).is_file():
+                (dest / "runs" / trial.dir_name).mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(source / name, dest / "runs" / trial.dir_name / name)
+    return dest / "runs"
+
+
 def coopnav_report(out: str | Path, report_dir: str | Path | None = None, teacher_episodes: int = 1000,
                    early_step: int = EARLY_STEP) -> list[Path]:
     """Write the report of the CoopNav sweep in ``out`` into ``report_dir`` (default ``out``)."""
     sweep = load_coopnav_sweep(out)
     dest = Path(report_dir) if report_dir is not None else Path(out)
     dest.mkdir(parents=True, exist_ok=True)
+    copied = [] if dest.resolve() == Path(out).resolve() else [copy_small_files(out, dest)]
     teacher_full, teacher_at = teacher_levels(sweep, teacher_episodes)
     rows = table_rows(sweep, early_step)
     (dest / "table.md").write_text(table_markdown(sweep, rows, teacher_full, teacher_at, teacher_episodes, early_step))
@@ -291,4 +317,4 @@ def coopnav_report(out: str | Path, report_dir: str | Path | None = None, teache
                                                 title=f"ADVISOR's alpha, visibility {_vis(vis)}", teacher_at=teacher_at))
     written.append(plotting.plot_groups(sweep.groups, dest / "fig_a6.png", teacher_full, teacher_at=teacher_at,
                                         columns=3))
-    return written
+    return written + copied
