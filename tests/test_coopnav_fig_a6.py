@@ -81,7 +81,8 @@ def _write_run(run_dir: Path, config: TrainConfig, returns: list[float]) -> None
     """A run directory as ``coopnav-train`` leaves it: config.json, metrics.csv, a checkpoint, done.json
     when finished."""
     run_dir.mkdir(parents=True)
-    (run_dir / "config.json").write_text(json.dumps(config.to_json()))
+    resumed = {"resumed_at": [{"git_commit": None}]} if config.method == "rl" and config.seed == 2 else {}
+    (run_dir / "config.json").write_text(json.dumps({**config.to_json(), "git_commit": None, **resumed}))
     with open(run_dir / "metrics.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, METRIC_FIELDS)
         writer.writeheader()
@@ -157,7 +158,7 @@ def test_report_of_a_synthetic_sweep(synthetic_sweep, tmp_path, capsys):
     assert (float(rl["final_mean"]), float(rl["final_sd"]), rl["final_n"]) == (-510.0, 10.0, "3")
     assert (float(rl["early_mean"]), float(rl["early_sd"]), rl["early_n"]) == (-560.0, 10.0, "3")
     assert float(rl["learned_by_early"]) == pytest.approx(140 / 190)
-    assert (rl["seeds_planned"], rl["unfinished"], rl["paper_final"]) == ("3", "", "")
+    assert (rl["seeds_planned"], rl["unfinished"], rl["paper_final"], rl["resumed"]) == ("3", "", "", "2")
     adv = table[("0.8", "advisor", "0.4")]  # seed 2 stopped at 0.1M: in no cell
     assert (float(adv["final_mean"]), float(adv["final_sd"]), adv["final_n"]) == (-458.0, pytest.approx(18 ** 0.5), "2")
     assert (float(adv["early_mean"]), adv["early_n"], adv["seeds_planned"]) == (-463.0, "2", "3")
@@ -174,11 +175,12 @@ def test_report_of_a_synthetic_sweep(synthetic_sweep, tmp_path, capsys):
     assert float(table[("inf", "teacher", "")]["final_mean"]) == pytest.approx(plotting.teacher_level())
 
     md = (dest / "table.md").read_text()
-    assert "| 0.8 | RL (MADDPG+PIC) | 3 / 3 | -510.0 ± 10.0 (n=3) | -560.0 ± 10.0 (n=3) | 74% |  | - |" in md
+    assert ("| 0.8 | RL (MADDPG+PIC) | 3 / 3 | -510.0 ± 10.0 (n=3) | -560.0 ± 10.0 (n=3) | 74% |  | - | "
+            "seed 2 |") in md
     assert ("| 0.8 | ADVISOR (alpha 0.4) | 2 / 3 | -458.0 ± 4.2 (n=2) | -463.0 ± 4.2 (n=2) | 98% |  | "
-            "seed 2 at step 100,000 |") in md
+            "seed 2 at step 100,000 | - |") in md
     assert "| 1.6 | ADVISOR (alpha 0.01) | 1 / 2 | -401.0 (n=1) | -406.0 (n=1) | " in md
-    assert f"| 1.6 | teacher acting at 1.6 | | {teacher_at:.1f} (50 episodes) | | | about -425 | |" in md
+    assert f"| 1.6 | teacher acting at 1.6 | | {teacher_at:.1f} (50 episodes) | | | about -425 | | |" in md
     alpha = md.split("## ADVISOR's alpha at visibility 1.6")[1]
     assert "| 0.01 | 1 / 2 | -401.0 (n=1) | -406.0 (n=1) | 0.9970 |" in alpha
     assert "| 0.4 | 3 / 3 | -397.0 ± 2.0 (n=3) | -402.0 ± 2.0 (n=3) | 0.9000 |" in alpha

@@ -150,5 +150,5 @@ def test_a_tiny_coopnav_grid_sweep_and_its_report(tmp_path):
               and r["step"] == "1000"]
     line = next(l for l in table.splitlines() if l.startswith("| 1.6 | ADVISOR (alpha 0.4) |"))
     assert f"| 2 / 2 | {np.mean(finals):.1f} ± {np.std(finals, ddof=1):.1f} (n=2) | n/a |" in line
-    assert line.endswith("| -403.5 | - |")
+    assert line.endswith("| -403.5 | - | - |")
     assert (out / "fig_a6.png").read_bytes()[:8] == PNG

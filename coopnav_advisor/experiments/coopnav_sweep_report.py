@@ -49,7 +49,7 @@ __all__ = ["coopnav_report", "load_coopnav_sweep", "CoopNavSweep", "Row", "table
 EARLY_STEP = 200_000  # the paper's claim: ADVISOR does most of its learning by 0.2M steps
 CSV_COLUMNS = ["visibility", "method", "alpha", "seeds_planned", "seeds_finished", "final_mean", "final_sd",
                "final_n", "early_mean", "early_sd", "early_n", "learned_by_early", "advisor_weight", "paper_final",
-               "unfinished"]
+               "unfinished", "resumed"]
 
 
 SWEEP_FILES = ("spec.toml", "plan.json", "records.jsonl", "trials.csv")
@@ -66,6 +66,7 @@ class CoopNavSweep:
     not_started: dict[tuple, list[int]]  # the same key -> seeds with no evaluation yet
     weights: dict[str, float]  # trial id -> ADVISOR's mean weight at its last evaluation (finished runs)
     teachers: set[str | None]  # the teachers the trials learn from (None: the shipped one)
+    resumed: dict[tuple, list[int]]  # the same key -> seeds resumed after a kill (their config's resumed_at)
 
 
 def _key(config: dict[str, Any]) -> tuple[float, str, float | None]:
@@ -80,7 +81,7 @@ def load_coopnav_sweep(out: str | Path) -> CoopNavSweep:
         raise SweepError(f"{out} holds a {plan.get('trainer')} sweep, not a CoopNav one")
     records = load_records(out)
     runs_root = out / plan.get("runs", "runs")
-    runs, planned, not_started, weights, teachers = [], {}, {}, {}, set()
+    runs, planned, not_started, weights, teachers, resumed = [], {}, {}, {}, set(), {}
     for trial in plan["trials"]:
         record = records.get(trial.trial_id)
         run_dir = runs_root / trial.dir_name
@@ -100,13 +101,15 @@ def load_coopnav_sweep(out: str | Path) -> CoopNavSweep:
         key = _key(config)
         planned.setdefault(key, []).append(trial)
         teachers.add(config.get("teacher"))
+        if config.get("resumed_at"):  # a resumed run refilled its replay buffer from new experience
+            resumed.setdefault(key, []).append(int(config["seed"]))
         if run is None:
             not_started.setdefault(key, []).append(int(config["seed"]))
         else:
             runs.append(run)
     if not runs:
         raise SweepError(f"{out}: no trial of the sweep has evaluated yet")
-    return CoopNavSweep(plan["name"], plotting.group_runs(runs), planned, not_started, weights, teachers)
+    return CoopNavSweep(plan["name"], plotting.group_runs(runs), planned, not_started, weights, teachers, resumed)
 
 
 def _mean_sd(values: list[float]) -> tuple[float, float | None, int]:
@@ -137,6 +140,7 @@ class Row:
     advisor_weight: float | None  # mean over finished seeds of ADVISOR's weight at the last evaluation
     paper_final: float | None
     unfinished: list[str]
+    resumed: list[int]  # seeds resumed after a kill
 
     def csv_row(self) -> dict[str, Any]:
         return {"visibility": _vis(self.visibility), "method": self.method,
@@ -145,7 +149,7 @@ class Row:
                 "final_n": self.final[2], "early_mean": _num(self.early[0]), "early_sd": _num(self.early[1]),
                 "early_n": self.early[2], "learned_by_early": _num(self.learned_by_early),
                 "advisor_weight": _num(self.advisor_weight), "paper_final": _num(self.paper_final),
-                "unfinished": "; ".join(self.unfinished)}
+                "unfinished": "; ".join(self.unfinished), "resumed": " ".join(map(str, self.resumed))}
 
 
 def _num(value: float | None) -> str:
@@ -187,7 +191,7 @@ def table_rows(sweep: CoopNavSweep, early_step: int = EARLY_STEP) -> list[Row]:
         unfinished += [f"seed {s} not started" for s in sorted(sweep.not_started.get(key, []))]
         rows.append(Row(key[0], key[1], key[2], len(sweep.planned.get(key, [])), final, early, learned,
                         float(np.mean(weights)) if weights and key[1] == "advisor" else None,
-                        _paper_final(*key), unfinished))
+                        _paper_final(*key), unfinished, sorted(sweep.resumed.get(key, []))))
     return rows
 
 
@@ -196,6 +200,10 @@ def _cell(value: tuple[float, float | None, int]) -> str:
     if n == 0:
         return "n/a"
     return f"{mean:.1f}" + ("" if sd is None else f" ± {sd:.1f}") + f" (n={n})"
+
+
+def _seeds(seeds: list[int]) -> str:
+    return ", ".join(f"seed {s}" for s in seeds) or "-"
 
 
 def _label(row: Row) -> str:
@@ -220,27 +228,28 @@ def table_markdown(sweep: CoopNavSweep, rows: list[Row], teacher_full: float | N
     early = f"{early_step / 1e6:g}M"
     lines = [f"# {sweep.name}", "",
              f"| visibility | method | seeds finished / planned | final return | at {early} steps | "
-             f"learned by {early} | paper (final) | unfinished |", "|---|---|---|---|---|---|---|---|"]
+             f"learned by {early} | paper (final) | unfinished | resumed |", "|---|---|---|---|---|---|---|---|---|"]
     visibilities = list(dict.fromkeys(r.visibility for r in rows))
     for vis in visibilities:
         for row in (r for r in rows if r.visibility == vis):
             learned = "" if math.isnan(row.learned_by_early) else f"{100 * row.learned_by_early:.0f}%"
             lines.append(f"| {_vis(vis)} | {_label(row)} | {row.final[2]} / {row.seeds_planned} | {_cell(row.final)} | "
                          f"{_cell(row.early)} | {learned} | {'' if row.paper_final is None else f'{row.paper_final:g}'} | "
-                         f"{'; '.join(row.unfinished) or '-'} |")
+                         f"{'; '.join(row.unfinished) or '-'} | {_seeds(row.resumed)} |")
         if vis in teacher_at:
             ref = COOPNAV_TEACHER_REFERENCE.get(vis)
             lines.append(f"| {_vis(vis)} | teacher acting at {_vis(vis)} | | {teacher_at[vis]:.1f} "
-                         f"({teacher_episodes} episodes) | | | {'' if ref is None else f'about {ref:g}'} | |")
+                         f"({teacher_episodes} episodes) | | | {'' if ref is None else f'about {ref:g}'} | | |")
     if teacher_full is not None:
         ref = COOPNAV_TEACHER_REFERENCE.get(math.inf)
         lines.append(f"| inf | teacher (full visibility, its card) | | {teacher_full:.1f} | | | "
-                     f"{'' if ref is None else f'about {ref:g}'} | |")
+                     f"{'' if ref is None else f'about {ref:g}'} | | |")
     lines += ["", f"Final return: the last evaluation (mean episode return, paper units) of each finished seed; "
               f"at {early}: the last evaluation at or before {early_step:,} steps of every seed that got that far. "
               "n: the seeds in the cell; ± the sample standard deviation over them (ddof = 1). "
               f"Learned by {early}: (return at {early} - return at step 0) / (final return - return at step 0), "
-              "means over the finished seeds. "
+              "means over the finished seeds. Resumed: seeds killed and resumed from a checkpoint, "
+              "whose replay buffer was refilled from new experience. "
               "Paper: its evaluation at visibility 1.6 (the only CoopNav numbers it prints; Fig. A.6 is a "
               "figure), beside ADVISOR at the released alpha 0.4 only; the teacher's \"about\" values are the "
               "released teacher's (docs/coopnav_reference.md)."]
