@@ -25,6 +25,24 @@ def write_spec(path: Path, *, routines=("advisor", "bc"), draws=2, total_steps=4
     return path
 
 
+def write_coopnav_spec(path: Path, *, name: str, steps: int, grid: str) -> Path:
+    """A CoopNav sweep of tiny runs (20 environments, batch 64, 5 evaluation episodes every 500
+    steps); ``grid``: the [grid] table's lines."""
+    path.write_text(textwrap.dedent(f"""
+        name = "{name}"
+        task = "coopnav"
+        [fixed]
+        steps = {steps}
+        num_envs = 20
+        batch_size = 64
+        warmup = 200
+        eval_every = 500
+        eval_episodes = 5
+        [grid]
+    """) + textwrap.dedent(grid))
+    return path
+
+
 def read_trials_csv(out: Path) -> list[dict]:
     with open(out / "trials.csv", newline="") as f:
         return list(csv.DictReader(f))

@@ -5,7 +5,6 @@ CoopNav trial killed mid-run that the sweep resumes."""
 import csv
 import importlib
 import json
-import textwrap
 from pathlib import Path
 
 import pytest
@@ -19,7 +18,7 @@ from coopnav_advisor.experiments.sweep import load_records, run_sweep
 from coopnav_advisor.experiments.tasks import COOPNAV
 from coopnav_advisor.maddpg.train import DONE, METRIC_FIELDS, TrainConfig
 from killing import kill_at_call
-from sweep_helpers import InProcess, read_trials_csv
+from sweep_helpers import InProcess, read_trials_csv, write_coopnav_spec
 
 train_module = importlib.import_module("coopnav_advisor.maddpg.train")  # (the package exports a train())
 SPECS = Path(__file__).resolve().parents[1] / "coopnav_advisor" / "experiments" / "specs"
@@ -200,21 +199,10 @@ def test_report_of_a_sweep_with_nothing_evaluated(tmp_path):
 # ---- a killed CoopNav trial resumes ----------------------------------------------------------
 
 def test_a_coopnav_trial_killed_mid_run_resumes_from_its_checkpoint(tmp_path, monkeypatch):
-    spec = tmp_path / "spec.toml"
-    spec.write_text(textwrap.dedent("""
-        name = "coopnav-resume"
-        task = "coopnav"
-        [fixed]
-        steps = 1500
-        num_envs = 20
-        batch_size = 64
-        warmup = 200
-        eval_every = 500
-        eval_episodes = 5
-        [grid]
+    spec = write_coopnav_spec(tmp_path / "spec.toml", name="coopnav-resume", steps=1500, grid="""
         method = ["advisor"]
         seed = [0]
-    """))
+    """)
     out = tmp_path / "out"
     real = kill_at_call(monkeypatch, train_module, "evaluate", 3)  # dies at the evaluation of step 1000
     with pytest.raises(KeyboardInterrupt):

@@ -4,7 +4,6 @@ CoopNav report (from a real tiny CoopNav sweep)."""
 import csv
 import itertools
 import json
-import textwrap
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ from coopnav_advisor.experiments.paper import TABLE_A5
 from coopnav_advisor.experiments.report import load_groups, report
 from coopnav_advisor.experiments.spec import Trial
 from coopnav_advisor.experiments.sweep import run_sweep
-from sweep_helpers import InProcess, read_trials_csv
+from sweep_helpers import InProcess, read_trials_csv, write_coopnav_spec
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -117,22 +116,11 @@ def test_report_errors(tmp_path):
 
 
 def test_a_tiny_coopnav_grid_sweep_and_its_report(tmp_path):
-    spec = tmp_path / "coopnav.toml"
-    spec.write_text(textwrap.dedent("""
-        name = "coopnav-tiny"
-        task = "coopnav"
-        [fixed]
-        steps = 1000
-        num_envs = 20
-        batch_size = 64
-        warmup = 200
-        eval_every = 500
-        eval_episodes = 5
-        [grid]
+    spec = write_coopnav_spec(tmp_path / "coopnav.toml", name="coopnav-tiny", steps=1000, grid="""
         method = ["rl", "advisor"]
         visibility = [0.8, 1.6]
         seed = [0, 1]
-    """))
+    """)
     out = tmp_path / "out"
     result = run_sweep(spec, out, InProcess(), threads=1, echo=lambda s: None)
     assert result.complete and result.ran == 8
