@@ -1,10 +1,12 @@
 """Learning curves of CoopNav runs: reward against environment steps, as the paper's Fig. A.6.
 
 Runs are found from their ``config.json`` + ``metrics.csv`` and grouped by (visibility, method,
-and for ADVISOR its alpha); each group is drawn as the mean over its seeds with a band of one sample standard deviation
-(ddof = 1; no band for a single seed), and the teacher's level as a dashed line. Runs of different lengths are compared on the steps they share.
+and for ADVISOR its alpha); each group is drawn as the mean over its seeds with a band of one
+sample standard deviation (ddof = 1; no band for a single seed), and the teacher's level as a
+dashed line. Runs of different lengths are compared on the steps they share.
 A run that has neither ``done.json`` nor an evaluation at its configured steps (still training,
-or stopped) is unfinished: the legend names it with its last step, and the table marks it.
+or stopped) is unfinished: the legend names it with its last step, and the table marks it. When
+a group has finished runs, its mean is over those, and each unfinished run is a thin dashed line.
 """
 
 from __future__ import annotations

@@ -31,8 +31,8 @@ full product, e.g. every method at every visibility plus one method at another a
     seed = [0, 1]
 
 Each grid takes its routines from its own ``method`` list (then every grid needs one) or from
-``routines``; a field of a grid's trials that their grid does not set keeps the trainer's default
-(and the others' ``[fixed]`` value). Two grids may not produce the same trial.
+``routines``. A field that a grid does not set takes its ``[fixed]`` value, else the trainer's
+default. Two grids may not produce the same trial.
 
 Trials are every (task, routine, grid point, draw), grid by grid. A trial is what the sweep sets: its
 ``params`` (fixed fields, the grid point, the drawn values and, for random search, its own

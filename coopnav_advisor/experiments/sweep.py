@@ -100,9 +100,9 @@ def trials_table(trials: list[Trial], records: dict[str, dict[str, Any]],
                  grid_axes: Iterable[str] = ()) -> tuple[list[str], list[dict[str, Any]]]:
     """Columns and rows of trials.csv for the finished ``trials`` (plan order, then step).
 
-    A varied name that a trial does not set is blank when it is a drawn hyperparameter (its
-    routine does not search it) and, when it is one of ``grid_axes`` (an axis of another of the
-    spec's grids), the value the trial's config had."""
+    A varied name that a trial does not set is blank when it is a drawn hyperparameter that the
+    trial's routine does not search, and the value in the trial's config when it is one of
+    ``grid_axes`` (an axis of another of the spec's grids)."""
     grid_axes = set(grid_axes)
     varied = sorted({name for t in trials for name in t.varied if name != "seed"})
     report_fields = sorted({f for t in trials for f in trainer_for(t.task).report_fields} - set(varied))
