@@ -4,7 +4,6 @@ CoopNav report (from a real tiny CoopNav sweep)."""
 import csv
 import itertools
 import json
-import textwrap
 
 import numpy as np
 import pytest
@@ -15,7 +14,7 @@ from coopnav_advisor.experiments.paper import TABLE_A5
 from coopnav_advisor.experiments.report import load_groups, report
 from coopnav_advisor.experiments.spec import Trial
 from coopnav_advisor.experiments.sweep import run_sweep
-from sweep_helpers import InProcess, read_trials_csv
+from sweep_helpers import InProcess, read_trials_csv, write_coopnav_spec
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -117,22 +116,11 @@ def test_report_errors(tmp_path):
 
 
 def test_a_tiny_coopnav_grid_sweep_and_its_report(tmp_path):
-    spec = tmp_path / "coopnav.toml"
-    spec.write_text(textwrap.dedent("""
-        name = "coopnav-tiny"
-        task = "coopnav"
-        [fixed]
-        steps = 1000
-        num_envs = 20
-        batch_size = 64
-        warmup = 200
-        eval_every = 500
-        eval_episodes = 5
-        [grid]
+    spec = write_coopnav_spec(tmp_path / "coopnav.toml", name="coopnav-tiny", steps=1000, grid="""
         method = ["rl", "advisor"]
         visibility = [0.8, 1.6]
         seed = [0, 1]
-    """))
+    """)
     out = tmp_path / "out"
     result = run_sweep(spec, out, InProcess(), threads=1, echo=lambda s: None)
     assert result.complete and result.ran == 8
@@ -143,11 +131,12 @@ def test_a_tiny_coopnav_grid_sweep_and_its_report(tmp_path):
     assert sorted({int(r["step"]) for r in rows}) == [0, 500, 1000]
     run_dir = next((out / "runs").glob("coopnav-advisor-*"))
     assert (run_dir / "done.json").is_file()
-    paths = report(out)
-    assert [p.name for p in paths] == ["table.md", "coopnav_curves.png"]
+    paths = report(out, teacher_episodes=20)  # Fig. A.6's report (tests/test_coopnav_fig_a6.py checks it by hand)
+    assert [p.name for p in paths] == ["table.md", "table.csv", "panel_vis0.8.png", "panel_vis1.6.png", "fig_a6.png"]
     table = (out / "table.md").read_text()
     finals = [float(r["reward"]) for r in rows if r["routine"] == "advisor" and r["visibility"] == "1.6"
               and r["step"] == "1000"]
-    line = next(l for l in table.splitlines() if l.startswith("| 1.6 | advisor |"))
-    assert f"{np.mean(finals):.1f} ± {np.std(finals, ddof=1):.1f}" in line and line.endswith("-403.5 |")
-    assert (out / "coopnav_curves.png").read_bytes()[:8] == PNG
+    line = next(l for l in table.splitlines() if l.startswith("| 1.6 | ADVISOR (alpha 0.4) |"))
+    assert f"| 2 / 2 | {np.mean(finals):.1f} ± {np.std(finals, ddof=1):.1f} (n=2) | n/a |" in line
+    assert line.endswith("| -403.5 | - | - |")
+    assert (out / "fig_a6.png").read_bytes()[:8] == PNG
