@@ -5,7 +5,7 @@ import textwrap
 from collections import Counter
 from pathlib import Path
 
-from coopnav_advisor.experiments.executors import read_events, run_trial
+from coopnav_advisor.experiments.executors import population_units, read_events, run_unit
 
 
 def write_spec(path: Path, *, routines=("advisor", "bc"), draws=2, total_steps=4000, eval_every=2000,
@@ -69,9 +69,9 @@ class InProcess:
     def describe(self):
         return "this process"
 
-    def run(self, todo, runs_root, threads):
-        for trial in todo:
+    def run(self, todo, runs_root, threads, population=1):
+        for unit in population_units(todo, population):
             try:
-                yield trial, run_trial(trial, runs_root, threads)
+                yield from zip(unit, run_unit(unit, runs_root, threads))
             except Exception as err:
-                yield trial, err
+                yield from ((trial, err) for trial in unit)

@@ -1,6 +1,6 @@
 """``advisor-sweep``: run a sweep spec, watch it, report it.
 
-    advisor-sweep run SPEC --out DIR [--jobs N] [--threads T] [--ray [ADDRESS]]
+    advisor-sweep run SPEC --out DIR [--jobs N] [--threads T] [--population K] [--ray [ADDRESS]]
     advisor-sweep status DIR [--watch SECONDS]
     advisor-sweep report DIR [--report-dir OUT]
 
@@ -31,6 +31,7 @@ class RunOptions:
         "cli": {"nargs": "?", "const": "local", "metavar": "ADDRESS"},
         "help": "run the trials on Ray: alone, a local instance on 127.0.0.1; with ADDRESS (host:port or auto), "
                 "join that cluster (RAY_ADDRESS works too)"})
+    population: int = 1  # train up to this many draws of one grid routine side by side in one job (ppo.population)
     dry_run: bool = False  # only check the spec and say how many trials it has
 
 
@@ -80,7 +81,7 @@ def _run(options: RunOptions) -> int:
         threads = options.threads or 1
         num_cpus = options.jobs * threads if options.jobs else None
         executor = RayExecutor(None if options.ray == "local" else options.ray, num_cpus=num_cpus)
-    result = run_sweep(options.spec, options.out, executor, threads=threads)
+    result = run_sweep(options.spec, options.out, executor, threads=threads, population=options.population)
     return 0 if result.complete else 1
 
 

@@ -1,6 +1,9 @@
 """Where trials run: a local process pool (the default) or a Ray cluster.
 
-Both run the same function, ``run_trial``, and hand its ``TrialOutcome`` back to the driver,
+Both run the same function, ``run_unit``, on a unit of trials: one trial (``run_trial``) or,
+with ``population`` > 1, up to that many draws of one grid routine trained side by side in one
+process (``run_population``, ``coopnav_advisor.ppo.population``; ``population_units`` groups
+them). Each worker hands one ``TrialOutcome`` per trial back to the driver,
 which alone writes the sweep's records; a trial therefore never appears twice, whichever
 worker ran it and however often it was retried. ``run_trial`` is safe to call again on the same
 trial at any time:
@@ -10,7 +13,8 @@ trial at any time:
 - a finished run (the trainer's own done file) is not trained again, only read;
 - a killed run resumes from its last checkpoint, or starts over when it never wrote one.
 
-Every worker appends what it did to ``RUNS/events.log`` (one JSON object a line: start, finish,
+A population holds every one of its trials' locks while it trains, and its trials' run
+directories are those of single runs. Every worker appends what it did to ``RUNS/events.log`` (one JSON object a line: start, finish,
 read), which is how a sweep's history can be checked after the fact.
 """
 
@@ -37,7 +41,8 @@ from typing import Any, Iterable, Iterator
 from coopnav_advisor.experiments.spec import Trial
 from coopnav_advisor.experiments.tasks import trainer_for
 
-__all__ = ["TrialOutcome", "run_trial", "LocalExecutor", "RayExecutor", "default_jobs_and_threads",
+__all__ = ["TrialOutcome", "run_trial", "run_population", "run_unit", "population_units", "LocalExecutor",
+           "RayExecutor", "default_jobs_and_threads",
            "lock_holder", "read_events", "EVENTS_FILE", "LOCKS_DIR"]
 
 EVENTS_FILE = "events.log"
@@ -56,6 +61,7 @@ class TrialOutcome:
     wall_time: float
     host: str = field(default_factory=socket.gethostname)
     pid: int = field(default_factory=os.getpid)
+    population: int = 1  # how many trials trained side by side with this one (wall_time is theirs together)
 
 
 def default_jobs_and_threads(jobs: int | None = None, threads: int | None = None) -> tuple[int, int]:
@@ -149,6 +155,64 @@ def run_trial(trial: Trial, runs_root: str, threads: int = 1) -> TrialOutcome:
     return TrialOutcome(trial.trial_id, curve, config_json, trained, resumed, wall)
 
 
+def run_population(trials: tuple[Trial, ...], runs_root: str, threads: int = 1) -> list[TrialOutcome]:
+    """``run_trial`` for trials of one grid routine at once: the unfinished ones train (or resume)
+    as one population; every trial's outcome, in order."""
+    trainer = trainer_for(trials[0].task)
+    root = Path(runs_root)
+    root.mkdir(parents=True, exist_ok=True)
+    with contextlib.ExitStack() as locks:
+        for trial in trials:
+            locks.enter_context(_trial_lock(root / LOCKS_DIR / f"{trial.trial_id}.lock"))
+        start = time.time()
+        todo = [t for t in trials if not trainer.finished(root / t.dir_name)]
+        resumed = {}
+        configs = []
+        for trial in todo:
+            run_dir = root / trial.dir_name
+            configs.append(trainer.make_config(trial.task, trial.routine, dict(trial.params), run_dir, threads))
+            resumed[trial.trial_id] = trainer.resumable(run_dir)
+            if not resumed[trial.trial_id] and run_dir.exists():
+                shutil.rmtree(run_dir)  # killed before its first checkpoint: nothing to resume
+            _log_event(root, "start", trial, resume=resumed[trial.trial_id], population=len(todo))
+        if todo:
+            trainer.train_population(configs, resume=any(resumed.values()))
+        wall = time.time() - start
+        outcomes = []
+        for trial in trials:
+            run_dir = root / trial.dir_name
+            trained = trial.trial_id in resumed
+            _log_event(root, "finish" if trained else "read", trial, wall_time=round(wall, 2))
+            outcomes.append(TrialOutcome(trial.trial_id, trainer.curve(run_dir),
+                                         json.loads((run_dir / "config.json").read_text()), trained,
+                                         resumed.get(trial.trial_id, False), wall, population=len(todo) or 1))
+    return outcomes
+
+
+def run_unit(unit: tuple[Trial, ...], runs_root: str, threads: int = 1) -> list[TrialOutcome]:
+    """What one worker runs: one trial, or a population of them."""
+    if len(unit) == 1:
+        return [run_trial(unit[0], runs_root, threads)]
+    return run_population(unit, runs_root, threads)
+
+
+def population_units(trials: Iterable[Trial], size: int = 1) -> list[tuple[Trial, ...]]:
+    """The trials as units of work: populations of up to ``size`` trials that share their task,
+    routine and every parameter but the draw fields (seed, lr, alpha, stage split), and a unit of
+    its own for each trial that cannot train in a population. Units keep the trials' order."""
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise ValueError(f"population must be a positive integer, got {size!r}")
+    groups: dict[Any, list[Trial]] = {}
+    for index, trial in enumerate(trials):
+        trainer = trainer_for(trial.task)
+        if size == 1 or not trainer.supports_population(trial.task, trial.routine):
+            groups[index] = [trial]
+            continue
+        shared = {k: v for k, v in trial.params.items() if k not in trainer.draw_fields}
+        groups.setdefault((trial.task, trial.routine, json.dumps(shared, sort_keys=True, default=str)), []).append(trial)
+    return [tuple(group[i:i + size]) for group in groups.values() for i in range(0, len(group), size)]
+
+
 # ---- local process pool ----------------------------------------------------------------------
 
 def _die_with_parent(parent_pid: int) -> None:
@@ -176,33 +240,36 @@ class LocalExecutor:
     def describe(self) -> str:
         return f"a local pool of {self.jobs} job{'s' * (self.jobs > 1)}"
 
-    def run(self, trials: Iterable[Trial], runs_root: str, threads: int) -> Iterator[tuple[Trial, Any]]:
-        """Yield ``(trial, TrialOutcome or the exception it raised)`` as trials end."""
-        pending = list(trials)
+    def run(self, trials: Iterable[Trial], runs_root: str, threads: int,
+            population: int = 1) -> Iterator[tuple[Trial, Any]]:
+        """Yield ``(trial, TrialOutcome or the exception it raised)`` as trials end (a population's
+        trials together, when it ends)."""
+        pending = population_units(trials, population)
         attempts: Counter[str] = Counter()
         context = multiprocessing.get_context("spawn")  # no fork of a parent holding torch threads
         while pending:
             since = time.time()
             with ProcessPoolExecutor(min(self.jobs, len(pending)), mp_context=context,
                                      initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
-                futures = {pool.submit(run_trial, t, runs_root, threads): t for t in pending}
+                futures = {pool.submit(run_unit, unit, runs_root, threads): unit for unit in pending}
                 pending = []
                 broken = []
                 for future in as_completed(futures):
-                    trial = futures[future]
+                    unit = futures[future]
                     try:
-                        yield trial, future.result()
+                        yield from zip(unit, future.result())
                     except BrokenProcessPool:
-                        broken.append(trial)
-                    except Exception as err:  # the trial's own error: reported, not retried
-                        yield trial, err
+                        broken.append(unit)
+                    except Exception as err:  # the unit's own error: reported, not retried
+                        yield from ((trial, err) for trial in unit)
             started = {e["trial_id"] for e in read_events(runs_root) if e["event"] == "start" and e["time"] >= since}
-            for trial in broken:
-                attempts[trial.trial_id] += trial.trial_id in started
-                if attempts[trial.trial_id] > self.max_retries:
-                    yield trial, RuntimeError(f"its worker died {attempts[trial.trial_id]} times")
+            for unit in broken:
+                key = unit[0].trial_id
+                attempts[key] += any(t.trial_id in started for t in unit)
+                if attempts[key] > self.max_retries:
+                    yield from ((trial, RuntimeError(f"its worker died {attempts[key]} times")) for trial in unit)
                 else:
-                    pending.append(trial)
+                    pending.append(unit)
 
 
 # ---- Ray -------------------------------------------------------------------------------------
@@ -251,9 +318,10 @@ class RayExecutor:
                      _node_ip_address="127.0.0.1")
         return True
 
-    def run(self, trials: Iterable[Trial], runs_root: str, threads: int) -> Iterator[tuple[Trial, Any]]:
-        trials = list(trials)
-        if not trials:
+    def run(self, trials: Iterable[Trial], runs_root: str, threads: int,
+            population: int = 1) -> Iterator[tuple[Trial, Any]]:
+        units = population_units(trials, population)
+        if not units:
             return
         if not self.address:
             # Keep a local instance on loopback: Ray otherwise binds its services to the
@@ -262,19 +330,20 @@ class RayExecutor:
         ray = _import_ray()
         started = self._init(ray)
         try:
-            task = ray.remote(run_trial).options(num_cpus=threads, max_retries=self.max_retries,
-                                                 retry_exceptions=False)
-            refs = {task.remote(t, str(Path(runs_root).resolve()), threads): t for t in trials}
+            task = ray.remote(run_unit).options(num_cpus=threads, max_retries=self.max_retries,
+                                                retry_exceptions=False)
+            refs = {task.remote(unit, str(Path(runs_root).resolve()), threads): unit for unit in units}
             while refs:
                 ready, _ = ray.wait(list(refs), num_returns=1)
                 for ref in ready:
-                    trial = refs.pop(ref)
+                    unit = refs.pop(ref)
                     try:
-                        yield trial, ray.get(ref)
-                    except ray.exceptions.RayTaskError as err:  # the trial's own error
-                        yield trial, err.cause if isinstance(err.cause, BaseException) else err
+                        yield from zip(unit, ray.get(ref))
+                    except ray.exceptions.RayTaskError as err:  # the unit's own error
+                        cause = err.cause if isinstance(err.cause, BaseException) else err
+                        yield from ((trial, cause) for trial in unit)
                     except ray.exceptions.RayError as err:  # worker or node lost, retries used up
-                        yield trial, err
+                        yield from ((trial, err) for trial in unit)
         finally:
             if started:
                 ray.shutdown()

@@ -191,11 +191,13 @@ def _one_line(err: BaseException) -> str:
 
 
 def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, threads: int | None = None,
-              echo: Callable[[str], None] = print) -> SweepRun:
+              echo: Callable[[str], None] = print, population: int = 1) -> SweepRun:
     """Run every trial of the spec that has no record in ``out`` yet; return what happened.
 
     ``executor``: a ``LocalExecutor`` (default, one job per core) or a ``RayExecutor``.
-    ``threads``: torch threads per trial (default: the cores divided among the local jobs).
+    ``threads``: torch threads per job (default: the cores divided among the local jobs).
+    ``population``: train up to this many draws of one grid routine side by side in one job
+    (``coopnav_advisor.ppo.population``; routines it cannot batch run one trial per job).
     """
     spec = load_spec(spec_path)
     out = Path(out)
@@ -222,7 +224,9 @@ def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, thre
         echo(f"{spec.name}: {len(trials)} trials, {result.done} done, {len(todo)} to run on "
              f"{executor.describe()} ({threads} thread{'s' * (threads > 1)} each)")
         write_trials_csv(out, trials, records, grid_axes)
-        for trial, outcome in executor.run(todo, str(runs_root), threads):
+        runs = executor.run(todo, str(runs_root), threads, population) if population > 1 else \
+            executor.run(todo, str(runs_root), threads)
+        for trial, outcome in runs:
             if isinstance(outcome, BaseException):
                 message = _one_line(outcome)
                 result.failed[trial.trial_id] = message
@@ -235,7 +239,8 @@ def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, thre
                 continue
             record = {**trial.to_json(), "curve": outcome.curve, "config": outcome.config,
                       "trained": outcome.trained, "resumed": outcome.resumed,
-                      "wall_time": round(outcome.wall_time, 2), "host": outcome.host, "recorded": round(time.time(), 3)}
+                      "wall_time": round(outcome.wall_time, 2), "population": getattr(outcome, "population", 1),
+                      "host": outcome.host, "recorded": round(time.time(), 3)}
             _append_jsonl(out / RECORDS, record)
             records[trial.trial_id] = record
             result.done += 1

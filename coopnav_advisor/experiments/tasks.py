@@ -42,6 +42,8 @@ class Trainer:
     metric_columns: tuple[str, ...]
     #: config values written to trials.csv for every trial (besides the varied hyperparameters)
     report_fields: tuple[str, ...] = ()
+    #: the parameters in which the trials of one population may differ (empty: no populations)
+    draw_fields: tuple[str, ...] = ()
 
     def fields(self) -> dict[str, dataclasses.Field]:
         return {f.name: f for f in dataclasses.fields(self.config_class())}
@@ -79,6 +81,21 @@ class Trainer:
                 f"{run_dir} holds a checkpoint ({self.checkpoint_file}) to resume from, but the installed grid "
                 "trainer's train() takes no resume argument; delete that directory to start the trial over")
         train(config, resume=True)
+
+    def supports_population(self, task: str, routine: str) -> bool:
+        """Whether trials of ``routine`` on ``task`` can train side by side (``train_population``)."""
+        if not self.draw_fields:
+            return False
+        from coopnav_advisor.ppo.population import supports
+
+        return supports(task, routine)
+
+    def train_population(self, configs: list[Any], resume: bool) -> None:
+        """Train the runs of ``configs`` as one population; with ``resume``, those with a
+        checkpoint continue from it."""
+        from coopnav_advisor.ppo.population import train_population
+
+        train_population(configs, resume=resume)
 
     def curve(self, run_dir: Path) -> list[dict[str, Any]]:
         """The run's validation curve: one dict per evaluation with step, reward, the other metrics."""
@@ -132,6 +149,7 @@ GRID = Trainer(
     budget_field="total_steps", done_file="summary.json", checkpoint_file="checkpoints/last.pt",
     curve_file="eval.csv", reward_column="mean_return",
     metric_columns=("mean_episode_length", "success_rate", "wall_time"),
+    draw_fields=("seed", "lr", "alpha", "stage_split"),
 )
 COOPNAV = Trainer(
     name="coopnav", tasks=lambda: ("coopnav",), routines=_coopnav_routines, config_class=_coopnav_config,
