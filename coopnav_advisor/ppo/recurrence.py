@@ -116,22 +116,27 @@ class _MaskedLSTM(torch.autograd.Function):
         h_prev, c_prev, gates, tanh_c, keep, weight_hh = ctx.saved_tensors
         T, H = h_prev.shape[0], h_prev.shape[-1]
         batched = weight_hh.dim() == 3
+        i, f, gg, o = gates.split(H, dim=-1)
+        # every step's local derivatives at once (a few large ops instead of many small ones per step):
+        # d(i, f, g pre-activations) = dc * dc_coef, d(o) = dh * dh_coef, dc += dh * dc_from_dh
+        dc_coef = torch.cat([gg * i * (1.0 - i), c_prev * f * (1.0 - f), i * (1.0 - gg * gg)], -1)
+        dc_coef = dc_coef.view(*dc_coef.shape[:-1], 3, H)
+        dh_coef = tanh_c * o * (1.0 - o)
+        dc_from_dh = o * (1.0 - tanh_c * tanh_c)
         grad_gates = torch.empty_like(gates)
+        grad_ifg = grad_gates[..., : 3 * H].unflatten(-1, (3, H))
+        grad_o = grad_gates[..., 3 * H :]
         # gradient reaching each step's entering state (h and c summed), for the learned start
         grad_entering = torch.empty_like(h_prev) if ctx.has_start else None
         dh_next = grad_out.new_zeros(h_prev.shape[1:])
         dc_next = grad_out.new_zeros(h_prev.shape[1:])
         for t in reversed(range(T)):
-            i, f, gg, o = gates[t].split(H, dim=-1)
             dh = grad_out[t] + dh_next
-            dc = dc_next + dh * o * (1.0 - tanh_c[t] * tanh_c[t])
-            di, df, dg, do = grad_gates[t].split(H, dim=-1)
-            torch.mul(dc * gg, i * (1.0 - i), out=di)
-            torch.mul(dc * c_prev[t], f * (1.0 - f), out=df)
-            torch.mul(dc * i, 1.0 - gg * gg, out=dg)
-            torch.mul(dh * tanh_c[t], o * (1.0 - o), out=do)
+            dc = torch.addcmul(dc_next, dh, dc_from_dh[t])
+            torch.mul(dc_coef[t], dc.unsqueeze(-2), out=grad_ifg[t])
+            torch.mul(dh_coef[t], dh, out=grad_o[t])
             dh_entering = torch.bmm(grad_gates[t], weight_hh) if batched else grad_gates[t] @ weight_hh
-            dc_entering = dc * f
+            dc_entering = dc * f[t]
             if grad_entering is not None:
                 torch.add(dh_entering, dc_entering, out=grad_entering[t])
             # the reset at step t cuts the gradient flowing to the previous step
