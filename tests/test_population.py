@@ -94,6 +94,16 @@ def _rollouts(models, cfgs, T=12, B=4):
 def test_one_update_equals_each_draws_single_update():
     """Three learning rates, three different stages (advisor, imitation, RL): after one update on
     fixed rollouts every draw's parameters and Adam moments are its single update's."""
+    # in double precision: Adam's first steps are about lr * sign(gradient), so float32 rounding in a
+    # near-zero gradient would show as a difference of up to 2 lr in that parameter
+    torch.set_default_dtype(torch.float64)
+    try:
+        _one_update_equals_each_draws_single_update()
+    finally:
+        torch.set_default_dtype(torch.float32)
+
+
+def _one_update_equals_each_draws_single_update():
     cfgs = [TrainConfig(task="poisoned_doors", seed=s, lr=lr, alpha=a, num_envs=4, num_minibatches=2).resolved()
             for s, lr, a in ((0, 1e-3, 4.0), (1, 3e-3, 8.0), (2, 1e-2, 16.0))]
     stages = [plan("advisor", 1000)[0].at(0), plan("bc", 1000)[0].at(0), plan("ppo", 1000)[0].at(0)]

@@ -199,7 +199,8 @@ def run_unit(unit: tuple[Trial, ...], runs_root: str, threads: int = 1) -> list[
 def population_units(trials: Iterable[Trial], size: int = 1) -> list[tuple[Trial, ...]]:
     """The trials as units of work: populations of up to ``size`` trials that share their task,
     routine and every parameter but the draw fields (seed, lr, alpha, stage split), and a unit of
-    its own for each trial that cannot train in a population. Units keep the trials' order."""
+    its own for each trial that cannot train in a population. Populations come first (they finish
+    the most trials per hour), then the single trials, each in the trials' order."""
     if isinstance(size, bool) or not isinstance(size, int) or size < 1:
         raise ValueError(f"population must be a positive integer, got {size!r}")
     groups: dict[Any, list[Trial]] = {}
@@ -210,7 +211,8 @@ def population_units(trials: Iterable[Trial], size: int = 1) -> list[tuple[Trial
             continue
         shared = {k: v for k, v in trial.params.items() if k not in trainer.draw_fields}
         groups.setdefault((trial.task, trial.routine, json.dumps(shared, sort_keys=True, default=str)), []).append(trial)
-    return [tuple(group[i:i + size]) for group in groups.values() for i in range(0, len(group), size)]
+    units = [tuple(group[i:i + size]) for group in groups.values() for i in range(0, len(group), size)]
+    return sorted(units, key=lambda unit: len(unit) == 1)  # stable: each kind keeps its order
 
 
 # ---- local process pool ----------------------------------------------------------------------

@@ -39,14 +39,14 @@ def _recurrent_product(xw: torch.Tensor, h: torch.Tensor, weight_hh_t: torch.Ten
 
 def lstm_cell(xw: torch.Tensor, h: torch.Tensor, c: torch.Tensor, weight_hh: torch.Tensor,
               gates_out: torch.Tensor | None = None, tanh_c_out: torch.Tensor | None = None,
-              weight_hh_t: torch.Tensor | None = None):
+              weight_hh_t: torch.Tensor | None = None, h_out: torch.Tensor | None = None):
     """One step of ``nn.LSTM``'s cell from the input projection ``xw`` (B, 4H); returns (h, c).
 
     With ``weight_hh`` (K, 4H, H), ``xw`` is (K, B, 4H) and ``h``, ``c`` (K, B, H): K cells at once.
     ``gates_out`` (..., 4H) and ``tanh_c_out`` (..., H), when given, receive the activated gates
     (sigmoid i, sigmoid f, tanh g, sigmoid o) and tanh(c) that the backward pass needs.
     ``weight_hh_t``: ``weight_hh`` transposed and contiguous, if the caller has it (a batched
-    product runs faster on it than on a transposed view).
+    product runs faster on it than on a transposed view). ``h_out`` receives the new h.
     """
     H = h.shape[-1]
     if weight_hh_t is None:
@@ -62,7 +62,7 @@ def lstm_cell(xw: torch.Tensor, h: torch.Tensor, c: torch.Tensor, weight_hh: tor
     i, f, gg, o = g.split(H, dim=-1)
     c = torch.addcmul(f * c, i, gg)
     tanh_c = torch.tanh(c, out=tanh_c_out) if tanh_c_out is not None else torch.tanh(c)
-    return o * tanh_c, c
+    return torch.mul(o, tanh_c, out=h_out) if h_out is not None else o * tanh_c, c
 
 
 def reset_state(state: torch.Tensor, starts: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
@@ -103,8 +103,7 @@ class _MaskedLSTM(torch.autograd.Function):
                 h = torch.addcmul(start_part[t], h, keep[t], out=h_prev[t])
                 c = torch.addcmul(start_part[t], c, keep[t], out=c_prev[t])
             h, c = lstm_cell(xw[t], h, c, weight_hh, gates_out=gates[t], tanh_c_out=tanh_c[t],
-                             weight_hh_t=weight_hh_t)
-            out[t] = h
+                             weight_hh_t=weight_hh_t, h_out=out[t])
         ctx.has_start = start is not None
         ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
         ctx.mark_non_differentiable(c)

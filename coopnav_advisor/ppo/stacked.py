@@ -151,9 +151,11 @@ class StackedModel(nn.Module):
         return torch.baddbmm(bias.unsqueeze(1), uses, per_cell.reshape(K, cells * U, -1))
 
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return (per_draw_linear(h, self.p("actor.weight"), self.p("actor.bias")),
-                per_draw_linear(h, self.p("aux_actor.weight"), self.p("aux_actor.bias")),
-                per_draw_linear(h, self.p("critic.weight"), self.p("critic.bias")).squeeze(-1))
+        # the three heads as one (2A + 1)-row product: one batched matmul over h instead of three
+        weight = torch.cat([self.p("actor.weight"), self.p("aux_actor.weight"), self.p("critic.weight")], 1)
+        bias = torch.cat([self.p("actor.bias"), self.p("aux_actor.bias"), self.p("critic.bias")], 1)
+        logits, aux, value = per_draw_linear(h, weight, bias).split([self.num_actions, self.num_actions, 1], -1)
+        return logits, aux, value.squeeze(-1)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
         """One step of every draw: obs (K, B, ...), state (K, B, 2H), starts (K, B) -> (logits, aux, value, state)."""
