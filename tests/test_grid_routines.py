@@ -254,9 +254,27 @@ def test_masked_gru_is_grucell_with_resets():
     ref = torch.stack(ref)
     out = masked_gru(cell, x, h0, keep)
     torch.testing.assert_close(out, ref)
-    (g_ref,) = torch.autograd.grad(ref.sum(), x)
-    (g_out,) = torch.autograd.grad(out.sum(), x)
-    torch.testing.assert_close(g_out, g_ref)
+    weights = torch.randn(ref.shape)  # a loss that weighs every output differently
+    leaves = [x, *cell.parameters()]
+    for g_out, g_ref in zip(torch.autograd.grad((out * weights).sum(), leaves),
+                            torch.autograd.grad((ref * weights).sum(), leaves)):
+        torch.testing.assert_close(g_out, g_ref)
+
+
+def test_masked_gru_gradients_are_exact():
+    from coopnav_advisor.ppo.recurrence import masked_gru as recurrence_gru
+
+    g = torch.Generator().manual_seed(4)
+    T, B, H = 6, 3, 2
+    gi = torch.randn(T, B, 3 * H, dtype=torch.double, generator=g, requires_grad=True)
+    h0 = torch.randn(B, H, dtype=torch.double, generator=g, requires_grad=True)
+    keep = (torch.rand(T, B, 1, generator=g) > 0.3).double()
+    keep[0, 0] = 0.0
+    weight = torch.randn(3 * H, H, dtype=torch.double, generator=g, requires_grad=True)
+    bias = torch.randn(3 * H, dtype=torch.double, generator=g, requires_grad=True)
+    assert torch.autograd.gradcheck(recurrence_gru, (gi, h0, keep, weight, bias))
+    with pytest.raises(ValueError, match="keep"):
+        recurrence_gru(gi, h0, keep[:, :, 0], weight, bias)
 
 
 def test_gail_reward_is_the_discriminators_logit_over_the_running_return_std():

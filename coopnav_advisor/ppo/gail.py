@@ -43,6 +43,7 @@ from torch import nn
 
 from coopnav_advisor.ppo.demos import DemoBatch, DemoStreams
 from coopnav_advisor.ppo.models import init_lstm
+from coopnav_advisor.ppo.recurrence import masked_gru as recurrent_gru
 from coopnav_advisor.ppo.rollout import Rollout, gae
 from coopnav_advisor.ppo.routines import StagePlan, compose_policy_loss, value_loss
 from coopnav_advisor.ppo.update import UpdateSettings, minibatch_groups, normalise
@@ -115,21 +116,11 @@ def masked_gru(cell: nn.GRUCell, x: torch.Tensor, h0: torch.Tensor, keep: torch.
     """Outputs (T, B, H) of the GRU with ``cell``'s parameters over ``x`` (T, B, I) from ``h0`` (B, H),
     the state multiplied by ``keep`` (T, B, 1) before each step (0 at episode starts: AllenAct's
     ``RNNStateEncoder``). ``nn.GRUCell``'s equations, with the input projection of all steps done
-    as one matrix product outside the loop (the loop then only carries the small hidden product).
+    as one matrix product outside the loop and the recurrence in ``recurrence.masked_gru`` (its
+    backward hand-written).
     """
-    # unbind, not indexing: the backward of each indexed slice would zero-fill a gradient of all steps
-    gi = nn.functional.linear(x, cell.weight_ih, cell.bias_ih).unbind(0)  # T x (B, 3H)
-    h, out = h0, []
-    for t in range(x.shape[0]):
-        h = h * keep[t]
-        i_r, i_z, i_n = gi[t].chunk(3, -1)
-        h_r, h_z, h_n = torch.addmm(cell.bias_hh, h, cell.weight_hh.t()).chunk(3, -1)
-        r = torch.sigmoid(i_r + h_r)
-        z = torch.sigmoid(i_z + h_z)
-        n = torch.tanh(i_n + r * h_n)
-        h = n + z * (h - n)  # (1 - z) * n + z * h
-        out.append(h)
-    return torch.stack(out)
+    gi = nn.functional.linear(x, cell.weight_ih, cell.bias_ih)
+    return recurrent_gru(gi, h0, keep, cell.weight_hh, cell.bias_hh)
 
 
 def gradient_penalty(discriminator: Discriminator, expert_encoded: torch.Tensor,

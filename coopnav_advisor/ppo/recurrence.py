@@ -1,4 +1,4 @@
-"""An LSTM over a rollout with episode resets, with a hand-written backward pass.
+"""An LSTM (and GAIL's GRU) over a rollout with episode resets, with a hand-written backward pass.
 
 ``masked_lstm`` runs the recurrence of ``torch.nn.LSTM`` (gate order i, f, g, o) over T steps.
 Before every step where ``keep`` is 0 (an episode start) the state is replaced by the start
@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 from torch.autograd.function import once_differentiable
 
-__all__ = ["masked_lstm", "lstm_cell", "reset_state"]
+__all__ = ["masked_lstm", "lstm_cell", "reset_state", "masked_gru"]
 
 
 def _recurrent_product(xw: torch.Tensor, h: torch.Tensor, weight_hh_t: torch.Tensor,
@@ -186,3 +186,73 @@ def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torc
                          f"got {tuple(start.shape)}")
     out, c_last = _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh, start)
     return (out, c_last) if return_cell else out
+
+
+class _MaskedGRU(torch.autograd.Function):
+    """``nn.GRUCell``'s recurrence over T steps, the state multiplied by ``keep`` before each step."""
+
+    @staticmethod
+    def forward(ctx, gi: torch.Tensor, h0: torch.Tensor, keep: torch.Tensor, weight_hh: torch.Tensor,
+                bias_hh: torch.Tensor) -> torch.Tensor:
+        T, B, three_h = gi.shape
+        H = three_h // 3
+        entering = gi.new_empty(T, B, H)  # the state each step starts from (after its reset)
+        gates = gi.new_empty(T, B, three_h)  # r, z, n (activated)
+        hidden_n = gi.new_empty(T, B, H)  # W_hn h + b_hn: what r multiplies
+        out = gi.new_empty(T, B, H)
+        h = h0
+        for t in range(T):
+            h = torch.mul(h, keep[t], out=entering[t])
+            gh = torch.addmm(bias_hh, h, weight_hh.t())
+            r, z, n = gates[t].split(H, dim=-1)
+            torch.sigmoid(gi[t, :, :H] + gh[:, :H], out=r)
+            torch.sigmoid(gi[t, :, H:2 * H] + gh[:, H:2 * H], out=z)
+            hidden_n[t] = gh[:, 2 * H:]
+            torch.tanh(torch.addcmul(gi[t, :, 2 * H:], r, hidden_n[t]), out=n)
+            h = torch.addcmul(n, z, h - n, out=out[t])  # (1 - z) n + z h
+        ctx.save_for_backward(entering, gates, hidden_n, keep, weight_hh)
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad_out: torch.Tensor):
+        entering, gates, hidden_n, keep, weight_hh = ctx.saved_tensors
+        T, B, H = entering.shape
+        r, z, n = gates.split(H, dim=-1)
+        # every step's local derivatives at once
+        dn_pre_coef = (1.0 - z) * (1.0 - n * n)  # dh -> d(n's pre-activation)
+        dz_pre_coef = (entering - n) * z * (1.0 - z)  # dh -> d(z's pre-activation)
+        dr_pre_coef = hidden_n * r * (1.0 - r)  # d(n's pre-activation) -> d(r's pre-activation)
+        grad_gi = torch.empty_like(gates)
+        grad_gh = torch.empty_like(gates)
+        dh_next = grad_out.new_zeros(B, H)
+        for t in reversed(range(T)):
+            dh = grad_out[t] + dh_next
+            dn_pre = torch.mul(dh, dn_pre_coef[t], out=grad_gi[t, :, 2 * H:])
+            torch.mul(dn_pre, dr_pre_coef[t], out=grad_gi[t, :, :H])
+            torch.mul(dh, dz_pre_coef[t], out=grad_gi[t, :, H:2 * H])
+            grad_gh[t, :, :2 * H] = grad_gi[t, :, :2 * H]
+            torch.mul(dn_pre, r[t], out=grad_gh[t, :, 2 * H:])
+            dh_entering = torch.addcmul(grad_gh[t] @ weight_hh, dh, z[t])
+            dh_next = dh_entering * keep[t]  # a reset cuts the gradient to the previous step
+        flat = grad_gh.reshape(T * B, 3 * H)
+        grad_weight_hh = flat.t() @ entering.reshape(T * B, H)
+        return grad_gi, dh_next, None, grad_weight_hh, flat.sum(0)
+
+
+def masked_gru(gi: torch.Tensor, h0: torch.Tensor, keep: torch.Tensor, weight_hh: torch.Tensor,
+               bias_hh: torch.Tensor) -> torch.Tensor:
+    """Outputs (T, B, H) of ``nn.GRUCell``'s equations over T steps, with a hand-written backward
+    (as ``masked_lstm``). ``gi`` (T, B, 3H): the input projection ``x @ W_ih^T + b_ih`` of every
+    step, gates r, z, n; ``h0`` (B, H); ``keep`` (T, B, 1) multiplies the state before each step
+    (0 at an episode start); ``weight_hh`` (3H, H) and ``bias_hh`` (3H,) are ``nn.GRUCell``'s.
+    Differentiable in ``gi``, ``h0``, ``weight_hh`` and ``bias_hh``."""
+    T, B, three_h = gi.shape
+    H = weight_hh.shape[1]
+    if weight_hh.shape != (three_h, H) or three_h != 3 * H or bias_hh.shape != (three_h,):
+        raise ValueError(f"gi must be (T, B, 3H) with weight_hh (3H, H) and bias_hh (3H,); got {tuple(gi.shape)}, "
+                         f"{tuple(weight_hh.shape)} and {tuple(bias_hh.shape)}")
+    if h0.shape != (B, H) or keep.shape != (T, B, 1):
+        raise ValueError(f"h0 must be (B, H) = {(B, H)} and keep (T, B, 1) = {(T, B, 1)}; got {tuple(h0.shape)} and "
+                         f"{tuple(keep.shape)}")
+    return _MaskedGRU.apply(gi, h0.contiguous(), keep, weight_hh, bias_hh)
