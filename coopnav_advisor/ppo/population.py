@@ -42,7 +42,7 @@ from coopnav_advisor import checkpoint
 from coopnav_advisor.grid import CROSSING_TASKS, make_batched
 from coopnav_advisor.ppo.config import TrainConfig
 from coopnav_advisor.ppo.ppo import (EARLY_STOP_EPISODES, EVAL_FIELDS, GRID_KIND, GRID_RUN_KIND, METRIC_FIELDS,
-                                     VALIDATION_SEED, build_run_model)
+                                     VALIDATION_SEED, advance_schedules, build_run_model)
 from coopnav_advisor.ppo.rollout import Rollout, gae, sample_actions
 from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, Stage, compose_policy_loss, plan, stage_index, value_loss
 from coopnav_advisor.ppo.stacked import StackedAdam, StackedModel, clip_grad_norm_per_draw
@@ -417,12 +417,7 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
                     **{name: round(float(value[k]), 6) for name, value in stats.items()},
                 })
             finished = counters["update"] == num_updates
-            eval_due, ckpt_due = step >= counters["next_eval"], step >= counters["next_ckpt"]
-            if eval_due:
-                counters["next_eval"] += first.eval_every * math.ceil((step - counters["next_eval"] + 1) / first.eval_every)
-            if ckpt_due:
-                counters["next_ckpt"] += first.checkpoint_every * math.ceil(
-                    (step - counters["next_ckpt"] + 1) / first.checkpoint_every)
+            eval_due, ckpt_due = advance_schedules(counters, step, first)
             if not finished:
                 if eval_due:
                     last_eval = run_eval(step)

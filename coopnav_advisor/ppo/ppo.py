@@ -277,14 +277,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                              and len(recent) == EARLY_STOP_EPISODES
                              and np.mean(recent) < optimal_length * (1 + EARLY_STOP_TOLERANCE))
             finished = stopped_early or counters["update"] == num_updates
-            eval_due, ckpt_due = step >= counters["next_eval"], step >= counters["next_ckpt"]
-            # advance both schedules before the resume point saves them: once, however many
-            # intervals this update spanned
-            if eval_due:
-                counters["next_eval"] += cfg.eval_every * math.ceil((step - counters["next_eval"] + 1) / cfg.eval_every)
-            if ckpt_due:
-                counters["next_ckpt"] += cfg.checkpoint_every * math.ceil(
-                    (step - counters["next_ckpt"] + 1) / cfg.checkpoint_every)
+            eval_due, ckpt_due = advance_schedules(counters, step, cfg)
             if not finished:  # the final evaluation and checkpoint come after the loop
                 if eval_due:
                     last_eval = run_eval(step)
@@ -314,6 +307,19 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     save_checkpoint(run.checkpoints / "final.pt", model, cfg, summary)
     run.write_json(run.SUMMARY, summary)
     return summary
+
+
+def advance_schedules(counters: dict[str, Any], step: int, cfg: TrainConfig) -> tuple[bool, bool]:
+    """Whether an evaluation and a kept checkpoint are due at ``step``; if so, their next steps
+    are advanced in ``counters``, before the resume point saves them: once, however many
+    intervals the last update spanned."""
+    eval_due, ckpt_due = step >= counters["next_eval"], step >= counters["next_ckpt"]
+    if eval_due:
+        counters["next_eval"] += cfg.eval_every * math.ceil((step - counters["next_eval"] + 1) / cfg.eval_every)
+    if ckpt_due:
+        counters["next_ckpt"] += cfg.checkpoint_every * math.ceil(
+            (step - counters["next_ckpt"] + 1) / cfg.checkpoint_every)
+    return eval_due, ckpt_due
 
 
 def resume(run_dir: str | os.PathLike, *, progress: bool = True) -> dict[str, Any]:
