@@ -27,8 +27,11 @@ class Actor(nn.Module):
         self.obs_dim = obs_dim
         self.hidden = hidden
         self.action_dim = action_dim
+        # In-place ReLUs: forward runs the layers on 2-D rows, where each Linear's output is a
+        # tensor of its own (on a 3-D input it is a view, and autograd would copy it back).
         self.body = nn.Sequential(
-            nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
+            nn.Linear(obs_dim, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, hidden),
+            nn.ReLU(inplace=True),
         )
         self.head = nn.Linear(hidden, action_dim)
         self.aux = nn.Linear(hidden, action_dim) if aux_head else None
@@ -42,18 +45,34 @@ class Actor(nn.Module):
     def has_aux_head(self) -> bool:
         return self.aux is not None
 
+    def _features(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.body(obs.reshape(-1, obs.shape[-1]))
+
+    def _unflatten(self, rows: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        return rows.view(*obs.shape[:-1], rows.shape[-1])
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.head(self.body(obs))
+        return self._unflatten(self.head(self._features(obs)), obs)
 
     def forward_with_aux(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.aux is None:
             raise RuntimeError("this Actor was built without an auxiliary head (aux_head=False)")
-        features = self.body(obs)
-        return self.head(features), self.aux(features)
+        features = self._features(obs)
+        return self._unflatten(self.head(features), obs), self._unflatten(self.aux(features), obs)
 
     def main_state_dict(self) -> dict[str, torch.Tensor]:
         """The weights of the acting policy alone (no auxiliary head): what a checkpoint ships."""
         return {k: v for k, v in self.state_dict().items() if not k.startswith("aux.")}
+
+
+def action_softmax(logits: torch.Tensor) -> torch.Tensor:
+    """``softmax(logits, dim=-1)``, computed over a leading dim of the transposed view.
+
+    Same values (to float rounding); much faster on a CPU, forward and backward: PyTorch's CPU
+    softmax over a short last dim (5 actions) works row by row, over a leading dim it vectorises
+    across the rows. The result is a transposed (non-contiguous) view.
+    """
+    return F.softmax(logits.transpose(0, -1), dim=0).transpose(0, -1)
 
 
 def gumbel_softmax_sample(logits: torch.Tensor, temperature: float = 1.0,

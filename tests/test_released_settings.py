@@ -16,6 +16,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from coopnav_advisor.actors import action_softmax
 from coopnav_advisor.maddpg import LearnerSettings, MADDPGLearner, ReplayBuffer, TrainConfig, train
 from coopnav_advisor.maddpg.learner import PROJECT_V1_SETTINGS, soft_update
 from coopnav_advisor.maddpg.train import PROJECT_V1_CONFIG
@@ -91,7 +92,9 @@ def test_auxiliary_policy_is_its_own_network_trained_on_its_own_loss() -> None:
     batch = make_batch(3)
     for _ in range(3):  # the released update_actor_imitation: plain Adam, no clipping
         learner.update(batch)
-        loss = ((F.softmax(mirror(batch["obs"]), -1) - batch["teacher_probs"]) ** 2).sum(-1).mean()
+        # the learner's softmax (F.softmax to rounding, see test_fast_ops.py): Adam's steps would
+        # carry a one-ulp difference past this tolerance
+        loss = ((action_softmax(mirror(batch["obs"])) - batch["teacher_probs"]) ** 2).sum(-1).mean()
         optim.zero_grad()
         loss.backward()
         optim.step()
@@ -161,7 +164,9 @@ def test_dagger_gradient_is_not_clipped() -> None:
         batch["teacher_probs"] /= batch["teacher_probs"].sum(-1, keepdim=True)
         learner.update(batch)
         for clip, (net, optim) in mirrors.items():
-            loss = ((F.softmax(net(batch["obs"]), -1) - batch["teacher_probs"]) ** 2).sum(-1).mean()
+            # the learner's softmax (F.softmax to rounding, see test_fast_ops.py): Adam's steps would
+            # carry a one-ulp difference past this tolerance
+            loss = ((action_softmax(net(batch["obs"])) - batch["teacher_probs"]) ** 2).sum(-1).mean()
             optim.zero_grad()
             loss.backward()
             if clip:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from coopnav_advisor.critics.graph_ops import graph_conv, max_over_agents
+
 __all__ = ["MLPCritic", "PICCritic", "ReleasedPICCritic", "make_critic"]
 CRITICS = ("pic", "mlp", "pic_released")
 
@@ -43,8 +45,10 @@ class GraphConv(nn.Module):
         self.self_linear = nn.Linear(in_dim, out_dim)
         self.pool_linear = nn.Linear(in_dim, out_dim, bias=False)
 
-    def forward(self, h: torch.Tensor) -> torch.Tensor:
-        return torch.relu(self.self_linear(h) + self.pool_linear(h.mean(dim=-2, keepdim=True)))
+    def forward(self, h: torch.Tensor, relu: bool = True) -> torch.Tensor:
+        """``h`` (..., N, in) -> (..., N, out); ``relu=False`` returns the pre-activation."""
+        return graph_conv(h, self.self_linear.weight, self.self_linear.bias, self.pool_linear.weight,
+                          relu)
 
 
 class PICCritic(nn.Module):
@@ -72,8 +76,12 @@ class PICCritic(nn.Module):
         self.value.bias.data.mul_(0.1)
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        h = self.gc2(self.gc1(torch.cat([obs, actions], dim=-1)))
-        pooled = h.amax(dim=-2) if self.pool == "max" else h.mean(dim=-2)
+        h = self.gc1(torch.cat([obs, actions], dim=-1))
+        if self.pool == "max":
+            # max_i relu(z_i) = relu(max_i z_i): one ReLU per sample instead of one per agent
+            pooled = torch.relu(max_over_agents(self.gc2(h, relu=False)))
+        else:
+            pooled = self.gc2(h).mean(dim=-2)
         return self.value(pooled)
 
 
@@ -107,6 +115,11 @@ class ReleasedPICCritic(PICCritic):
         super().__init__(num_agents, obs_dim, action_dim, hidden, pool)
         self.gc1 = ReleasedGraphConv(obs_dim + action_dim, hidden, num_agents)
         self.gc2 = ReleasedGraphConv(hidden, hidden, num_agents)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        h = self.gc2(self.gc1(torch.cat([obs, actions], dim=-1)))
+        pooled = max_over_agents(h) if self.pool == "max" else h.mean(dim=-2)
+        return self.value(pooled)
 
 
 def make_critic(kind: str, num_agents: int, obs_dim: int, action_dim: int, hidden: int = 128,

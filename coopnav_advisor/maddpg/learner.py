@@ -38,7 +38,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from coopnav_advisor.actors import Actor, gumbel_softmax_sample
+from coopnav_advisor.actors import Actor, action_softmax, gumbel_softmax_sample
 from coopnav_advisor.critics import make_critic
 from coopnav_advisor.losses import advisor_weight, squared_l2_distance
 
@@ -100,10 +100,14 @@ class LearnerSettings:
             raise ValueError(f"critic_target_updates must be 1 or 2, got {self.critic_target_updates!r}")
 
 
-def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
-    """``target <- (1 - tau) * target + tau * source``, parameter by parameter."""
+def soft_update(target: nn.Module | list[torch.Tensor], source: nn.Module | list[torch.Tensor],
+                tau: float) -> None:
+    """``target <- (1 - tau) * target + tau * source``, parameter by parameter (modules, or lists
+    of their parameters)."""
+    if isinstance(target, nn.Module):
+        target, source = list(target.parameters()), list(source.parameters())
     with torch.no_grad():
-        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+        torch._foreach_lerp_(target, source, tau)
 
 
 class MADDPGLearner:
@@ -126,11 +130,10 @@ class MADDPGLearner:
         head_aux = settings.method == "advisor" and settings.aux_policy == "head"
         self.actor = Actor(obs_dim, settings.hidden, aux_head=head_aux)
         self.actor_target = copy.deepcopy(self.actor)
-        # foreach: one fused kernel per step instead of one per parameter (small nets, CPU).
-        self.actor_optim = torch.optim.Adam(self.actor.parameters(), lr=settings.lr, foreach=True)
+        self.actor_optim = _adam(self.actor.parameters(), settings.lr)
         self.critic = make_critic(settings.critic, num_agents, obs_dim, 5, settings.hidden, settings.pool)
         self.critic_target = copy.deepcopy(self.critic)
-        self.critic_optim = torch.optim.Adam(self.critic.parameters(), lr=settings.lr, foreach=True)
+        self.critic_optim = _adam(self.critic.parameters(), settings.lr)
         for net in (self.actor_target, self.critic_target):
             net.requires_grad_(False)
         # ADVISOR's auxiliary imitation-only policy as its own network and optimiser (released code)
@@ -138,7 +141,12 @@ class MADDPGLearner:
         self._aux_distance = None  # (obs, distance with graph) of the last actor loss
         if settings.method == "advisor" and settings.aux_policy == "network":
             self.aux_actor = Actor(obs_dim, settings.hidden)
-            self.aux_optim = torch.optim.Adam(self.aux_actor.parameters(), lr=settings.lr, foreach=True)
+            self.aux_optim = _adam(self.aux_actor.parameters(), settings.lr)
+        # Parameter lists made once (the modules keep their parameter objects, load_state_dict
+        # included): listing a module's parameters on every clip and soft update costs time.
+        self._params = {name: list(net.parameters()) for name, net in (
+            ("actor", self.actor), ("actor_target", self.actor_target), ("critic", self.critic),
+            ("critic_target", self.critic_target), ("aux", self.aux_actor)) if net is not None}
         self._decayed = (self.actor_optim, self.critic_optim) if self.uses_rl else (self.actor_optim,)
         self.lr_schedule = lr_schedule if lr_decay else None
         self.total_episodes = total_episodes
@@ -173,31 +181,33 @@ class MADDPGLearner:
                critic_batch: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
         """One actor and one critic step; the critic's on ``critic_batch`` when given."""
         critic_batch = batch if critic_batch is None else critic_batch
-        tau = self.settings.tau
         stats: dict[str, float] = {}
         if self.settings.update_order == "actor_first":  # the released order
             stats.update(self._update_actor(batch))
-            soft_update(self.actor_target, self.actor, tau)
+            self._soft_update("actor")
             if self.uses_rl:
                 if self.settings.critic_target_updates == 2:
-                    soft_update(self.critic_target, self.critic, tau)
+                    self._soft_update("critic")
                 stats.update(self._update_critic(critic_batch))
-                soft_update(self.critic_target, self.critic, tau)
+                self._soft_update("critic")
         else:
             if self.uses_rl:
                 stats.update(self._update_critic(critic_batch))
             stats.update(self._update_actor(batch))
-            soft_update(self.actor_target, self.actor, tau)
+            self._soft_update("actor")
             if self.uses_rl:
                 for _ in range(self.settings.critic_target_updates):
-                    soft_update(self.critic_target, self.critic, tau)
+                    self._soft_update("critic")
         for scheduler in self.schedulers:
             scheduler.step()
         return stats
 
+    def _soft_update(self, name: str) -> None:
+        soft_update(self._params[name + "_target"], self._params[name], self.settings.tau)
+
     def _policy(self, logits: torch.Tensor) -> torch.Tensor:
         """The actions an update differentiates through: softmax, or a Gumbel-softmax sample."""
-        return gumbel_softmax_sample(logits) if self.settings.update_noise else F.softmax(logits, dim=-1)
+        return gumbel_softmax_sample(logits) if self.settings.update_noise else action_softmax(logits)
 
     def critic_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean squared TD error and the TD target (no gradient through the target)."""
@@ -213,7 +223,7 @@ class MADDPGLearner:
         loss, target = self.critic_loss(batch)
         self.critic_optim.zero_grad(set_to_none=True)
         loss.backward()
-        grad_norm = nn.utils.clip_grad_norm_(self.critic.parameters(), self.settings.grad_clip,
+        grad_norm = nn.utils.clip_grad_norm_(self._params["critic"], self.settings.grad_clip,
                                              foreach=True)
         self.critic_optim.step()
         return {"critic_loss": loss.item(), "critic_grad_norm": grad_norm.item(),
@@ -235,16 +245,19 @@ class MADDPGLearner:
             logits, aux_logits = self.actor(obs), None
         stats: dict[str, float] = {}
         teacher_probs = batch.get("teacher_probs")
-        imitation = None
+        imitation = probs = None
         if self.method in TEACHER_METHODS:
-            imitation = squared_l2_distance(F.softmax(logits, dim=-1), teacher_probs)  # (B, N)
+            probs = action_softmax(logits)
+            imitation = squared_l2_distance(probs, teacher_probs)  # (B, N)
             stats["imitation"] = imitation.mean().item()
         if not self.uses_rl:  # dagger
             loss = self._over_agents(imitation).mean()
             stats["actor_loss"] = loss.item()
             return loss, stats
 
-        rl, q = self._policy_gradient_surrogate(obs, self._policy(logits))  # (B, N), (B,)
+        # the imitation term's softmax is the policy's when the update adds no noise
+        actions = probs if probs is not None and not settings.update_noise else self._policy(logits)
+        rl, q = self._policy_gradient_surrogate(obs, actions)  # (B, N), (B,)
         stats["q"] = q.mean().item()
         penalty = settings.logit_penalty * logits.pow(2).mean()
         if self.method == "rl":
@@ -258,11 +271,11 @@ class MADDPGLearner:
             if aux_logits is None:  # the separate auxiliary network, trained apart on this batch:
                 # its forward runs once, here; the weight reads it detached, its own update
                 # (right after the actor's, parameters unchanged in between) back-propagates it
-                live = squared_l2_distance(F.softmax(self.aux_actor(obs), dim=-1), teacher_probs)
+                live = squared_l2_distance(action_softmax(self.aux_actor(obs)), teacher_probs)
                 self._aux_distance = (obs, live)
                 aux_distance = live.detach()
             else:
-                aux_distance = squared_l2_distance(F.softmax(aux_logits, dim=-1), teacher_probs)
+                aux_distance = squared_l2_distance(action_softmax(aux_logits), teacher_probs)
             weight = advisor_weight(aux_distance, settings.alpha, settings.advisor_threshold)
             self.last_advisor_weight = weight  # detached; for the weight histogram
             stats["advisor_weight"] = weight.mean().item()
@@ -283,7 +296,13 @@ class MADDPGLearner:
                                    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-agent DPG surrogate ``-(dQ/da_i) . a_i`` (its gradient is that of -Q through a_i)."""
         probe = actions.detach().requires_grad_(True)
-        q = self.critic(obs, probe).squeeze(-1)
+        # Only dQ/da is wanted: with the critic's weights frozen for this forward, no backward
+        # step computes (or keeps inputs for) their gradients.
+        _set_requires_grad(self._params["critic"], False)
+        try:
+            q = self.critic(obs, probe).squeeze(-1)
+        finally:
+            _set_requires_grad(self._params["critic"], True)
         (dq_da,) = torch.autograd.grad(q.sum(), probe)
         return -(dq_da * actions).sum(dim=-1), q.detach()
 
@@ -292,7 +311,7 @@ class MADDPGLearner:
         self.actor_optim.zero_grad(set_to_none=True)
         loss.backward()
         if self.uses_rl or self.settings.clip_imitation_grad:  # the released DAgger does not clip
-            grad_norm = nn.utils.clip_grad_norm_(self.actor.parameters(), self.settings.grad_clip,
+            grad_norm = nn.utils.clip_grad_norm_(self._params["actor"], self.settings.grad_clip,
                                                  foreach=True)
             stats["actor_grad_norm"] = grad_norm.item()
         self.actor_optim.step()
@@ -306,7 +325,7 @@ class MADDPGLearner:
         if cached is not None and cached[0] is batch["obs"]:  # the actor loss's forward
             distance = cached[1]
         else:
-            probs = F.softmax(self.aux_actor(batch["obs"]), dim=-1)
+            probs = action_softmax(self.aux_actor(batch["obs"]))
             distance = squared_l2_distance(probs, batch["teacher_probs"])
         return self._over_agents(distance).mean()
 
@@ -315,7 +334,7 @@ class MADDPGLearner:
         self.aux_optim.zero_grad(set_to_none=True)
         loss.backward()
         if self.settings.clip_imitation_grad:
-            nn.utils.clip_grad_norm_(self.aux_actor.parameters(), self.settings.grad_clip, foreach=True)
+            nn.utils.clip_grad_norm_(self._params["aux"], self.settings.grad_clip, foreach=True)
         self.aux_optim.step()
         return {"aux_loss": loss.item()}
 
@@ -342,13 +361,31 @@ class MADDPGLearner:
         self.actor_target.load_state_dict(state["actor_target"])
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])
-        self.actor_optim.load_state_dict(state["actor_optim"])
-        self.critic_optim.load_state_dict(state["critic_optim"])
+        _load_adam(self.actor_optim, state["actor_optim"])
+        _load_adam(self.critic_optim, state["critic_optim"])
         for scheduler, s in zip(self.schedulers, state["schedulers"]):
             scheduler.load_state_dict(s)
         if self.aux_actor is not None:
             self.aux_actor.load_state_dict(state["aux_actor"])
-            self.aux_optim.load_state_dict(state["aux_optim"])
+            _load_adam(self.aux_optim, state["aux_optim"])
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with its fused kernel: one call per step for all of a network's parameters (the
+    small networks' steps are otherwise mostly per-tensor overhead); the same update."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def _load_adam(optim: torch.optim.Adam, state: dict) -> None:
+    """Load an Adam state; one saved by the earlier foreach Adam steps on fused too."""
+    optim.load_state_dict(state)
+    for group in optim.param_groups:
+        group.update(foreach=None, fused=True)
+
+
+def _set_requires_grad(params: list[torch.Tensor], flag: bool) -> None:
+    for param in params:
+        param.requires_grad_(flag)
 
 
 def _half_linear_schedule(total_updates: int):
