@@ -73,7 +73,9 @@ class MaxOverAgents(torch.autograd.Function):
     def backward(ctx, grad):
         z, pooled = ctx.saved_tensors
         mask = torch.eq(z, pooled.unsqueeze(-2), out=torch.empty_like(z))  # 1.0 at the maxima
-        return mask.mul_((grad / mask.sum(dim=-2)).unsqueeze(-2))
+        if mask.sum().item() > pooled.numel():  # ties (rare): split like amax
+            return mask.mul_((grad / mask.sum(dim=-2)).unsqueeze(-2))
+        return mask.mul_(grad.unsqueeze(-2))
 
 
 def graph_conv(h, weight_self, bias, weight_pool, relu: bool = True):
