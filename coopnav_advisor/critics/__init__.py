@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from coopnav_advisor.critics.graph_ops import graph_conv, max_over_agents
+from .graph_ops import graph_conv, max_over_agents  # its own part: critics import nothing else of the project
 
 __all__ = ["MLPCritic", "PICCritic", "ReleasedPICCritic", "make_critic"]
 CRITICS = ("pic", "mlp", "pic_released")
