@@ -7,7 +7,7 @@ reductions, an expanded division and a gradient sum backward, each a new (batch,
 tensor; max pooling backward (``amax``) builds and counts a boolean mask, which PyTorch's CPU
 kernels process several times slower than floats. Here each operation works in place on tensors
 it owns, and the mask is a float tensor. The arithmetic is the same; only the rounding order of a
-few sums differs (tests/test_critic_ops.py compares both with the plain autograd form).
+few sums differs (tests/test_fast_ops.py compares both with the plain autograd form).
 """
 
 from __future__ import annotations
