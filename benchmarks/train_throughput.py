@@ -11,6 +11,7 @@ Prints, side by side in one process:
 
     python benchmarks/train_throughput.py [--threads 2] [--repeats 60] [--methods rl,advisor]
     python benchmarks/train_throughput.py --threads 1 --updates-only   # ratios on a busy machine
+    python benchmarks/train_throughput.py --threads 1 --updates-only --breakdown   # and the rest, by kind
 """
 
 from __future__ import annotations
@@ -80,13 +81,13 @@ def collection_batched(batch_steps: int = 250, num_envs: int = 100, with_teacher
     return batch_steps * num_envs / (time.perf_counter() - start)
 
 
-def random_batch(seed: int) -> dict:
+def random_batch(seed: int, size: int = 1024) -> dict:
     g = torch.Generator().manual_seed(seed)
     return {
-        "obs": torch.randn(1024, 3, 14, generator=g), "next_obs": torch.randn(1024, 3, 14, generator=g),
-        "teacher_probs": torch.softmax(torch.randn(1024, 3, 5, generator=g), -1),
-        "actions": torch.softmax(torch.randn(1024, 3, 5, generator=g), -1),
-        "reward": torch.randn(1024, generator=g),
+        "obs": torch.randn(size, 3, 14, generator=g), "next_obs": torch.randn(size, 3, 14, generator=g),
+        "teacher_probs": torch.softmax(torch.randn(size, 3, 5, generator=g), -1),
+        "actions": torch.softmax(torch.randn(size, 3, 5, generator=g), -1),
+        "reward": torch.randn(size, generator=g),
     }
 
 
@@ -144,6 +145,83 @@ def update_seconds(method: str, repeats: int) -> tuple[float, float]:
     return best, float(matmul)
 
 
+BREAKDOWN = ("products", "activation passes", "optimiser, clip, soft update", "other ops")
+
+
+def update_breakdown(method: str, repeats: int) -> tuple[float, dict[str, float], int, float]:
+    """Where one update's time goes: the best update time, the seconds of its aten calls by kind
+    (each call's best of ``repeats``, summed), the number of activation passes, and the best
+    time of the same update on a batch of 4 (Python and autograd bookkeeping, next to no work).
+
+    Kinds: matrix products; activation passes (any other call, views aside, that reads or
+    writes a tensor of at least half the (batch * agents, hidden) activations); the optimiser,
+    gradient clipping and soft updates (foreach and fused calls); all other calls (views, the
+    small tensors of the 5-, 14- and 19-wide layers, statistics). What the calls do not cover
+    is Python, autograd bookkeeping and allocation outside the kernels.
+    """
+    from torch.utils._python_dispatch import TorchDispatchMode
+    from torch.utils._pytree import tree_leaves
+
+    from coopnav_advisor.maddpg.learner import LearnerSettings, MADDPGLearner
+
+    clock = update_clock()
+    aten = torch.ops.aten
+    products = {aten.mm, aten.addmm, aten.bmm, aten.baddbmm}
+    big = 1024 * 3 * 128 // 2
+
+    def kind(func, args, out) -> str:
+        if func.overloadpacket in products:
+            return "products"
+        name = func.overloadpacket.__name__
+        if name.startswith("_foreach") or name.startswith("_fused"):
+            return "optimiser, clip, soft update"
+        tensors = [t for t in tree_leaves((args, out)) if isinstance(t, torch.Tensor)]
+        if not func.is_view and any(t.numel() >= big for t in tensors):
+            return "activation passes"
+        return "other ops"
+
+    class Timer(TorchDispatchMode):
+        def __init__(self):
+            super().__init__()
+            self.calls: list[tuple[str, float]] = []
+
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            start = clock()
+            out = func(*args, **(kwargs or {}))
+            elapsed = clock() - start
+            self.calls.append((kind(func, args, out), elapsed))
+            return out
+
+    torch.manual_seed(0)
+    learner = MADDPGLearner(3, 14, LearnerSettings(method=method))
+    batch, critic_batch = random_batch(0), random_batch(1)
+    for _ in range(3):
+        learner.update(batch, critic_batch)
+    best, runs = float("inf"), []
+    for _ in range(repeats):
+        start = clock()
+        learner.update(batch, critic_batch)
+        best = min(best, clock() - start)
+        timer = Timer()
+        with timer:
+            learner.update(batch, critic_batch)
+        runs.append(timer.calls)
+    kinds = [k for k, _ in runs[0]]
+    same = [run for run in runs if [k for k, _ in run] == kinds]  # a rare branch adds calls
+    fastest = np.min(np.array([[t for _, t in run] for run in same]), axis=0)
+    seconds = {name: float(sum(t for k, t in zip(kinds, fastest) if k == name)) for name in BREAKDOWN}
+    # the same update on 4 samples: kernels next to nothing, what is left is fixed per-update cost
+    small, small_critic = random_batch(0, 4), random_batch(1, 4)
+    fixed = min(_timed(clock, lambda: learner.update(small, small_critic)) for _ in range(repeats))
+    return best, seconds, kinds.count("activation passes"), fixed
+
+
+def _timed(clock, fn) -> float:
+    start = clock()
+    fn()
+    return clock() - start
+
+
 def sample_seconds(repeats: int) -> float:
     from coopnav_advisor.maddpg.buffer import ReplayBuffer
     from coopnav_advisor.maddpg.train import _to_tensors
@@ -168,6 +246,8 @@ def main() -> None:
     parser.add_argument("--methods", default="rl,dagger,bc_rl_static,advisor")
     parser.add_argument("--updates-only", action="store_true",
                         help="time only the updates and their matrix products")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="with --updates-only: also where each update's time goes, by kind of call")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     clock = "thread CPU time" if args.threads == 1 else "wall time"
@@ -178,6 +258,15 @@ def main() -> None:
         for method in args.methods.split(","):
             update, matmul = update_seconds(method, args.repeats)
             print(f"  {method:<12} {update * 1e3:8.2f}  {matmul * 1e3:8.2f}  {update / matmul:5.2f}x")
+        if args.breakdown:
+            print("\nms per update: update | " + " | ".join(BREAKDOWN)
+                  + " | outside the calls (update - calls) | update on a batch of 4")
+            for method in args.methods.split(","):
+                update, seconds, passes, fixed = update_breakdown(method, args.repeats)
+                parts = [f"{seconds[name] * 1e3:.2f}" + (f" ({passes})" if name == "activation passes" else "")
+                         for name in BREAKDOWN]
+                print(f"  {method:<12} {update * 1e3:.2f} | " + " | ".join(parts) +
+                      f" | {(update - sum(seconds.values())) * 1e3:.2f} | {fixed * 1e3:.2f}")
         return
 
     paper = collection_paper_style()
