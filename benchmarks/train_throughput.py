@@ -91,6 +91,9 @@ def random_batch(seed: int, size: int = 1024) -> dict:
     }
 
 
+PRODUCTS = {torch.ops.aten.mm, torch.ops.aten.addmm, torch.ops.aten.bmm, torch.ops.aten.baddbmm}
+
+
 def update_clock():
     """CPU time of this thread with one torch thread (other jobs on a shared machine do not count
     in it), wall time with more (run those on an idle machine)."""
@@ -108,11 +111,7 @@ def update_seconds(method: str, repeats: int) -> tuple[float, float]:
     """
     from torch.utils._python_dispatch import TorchDispatchMode
 
-    from coopnav_advisor.maddpg.learner import LearnerSettings, MADDPGLearner
-
     clock = update_clock()
-    aten = torch.ops.aten
-    products = {aten.mm, aten.addmm, aten.bmm, aten.baddbmm}
 
     class ProductTimer(TorchDispatchMode):
         def __init__(self):
@@ -120,29 +119,39 @@ def update_seconds(method: str, repeats: int) -> tuple[float, float]:
             self.times: list[float] = []
 
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-            if func.overloadpacket not in products:
+            if func.overloadpacket not in PRODUCTS:
                 return func(*args, **(kwargs or {}))
             start = clock()
             out = func(*args, **(kwargs or {}))
             self.times.append(clock() - start)
             return out
 
+    best, timers, _ = interleaved_updates(method, repeats, ProductTimer)
+    matmul = np.min(np.array([timer.times for timer in timers]), axis=0).sum()
+    return best, float(matmul)
+
+
+def interleaved_updates(method: str, repeats: int, mode_class):
+    """The best time of ``repeats`` updates of a fresh learner and, interleaved with them (so that
+    a change of load affects both alike), as many updates under a new ``mode_class()`` dispatch
+    mode each: (best seconds, the modes, the learner)."""
+    from coopnav_advisor.maddpg.learner import LearnerSettings, MADDPGLearner
+
+    clock = update_clock()
     torch.manual_seed(0)
     learner = MADDPGLearner(3, 14, LearnerSettings(method=method))
     batch, critic_batch = random_batch(0), random_batch(1)
     for _ in range(3):
         learner.update(batch, critic_batch)
-    best, product_times = float("inf"), []
-    for _ in range(repeats):  # interleaved, so that a change of load affects both alike
+    best, modes = float("inf"), []
+    for _ in range(repeats):
         start = clock()
         learner.update(batch, critic_batch)
         best = min(best, clock() - start)
-        timer = ProductTimer()
-        with timer:
+        modes.append(mode_class())
+        with modes[-1]:
             learner.update(batch, critic_batch)
-        product_times.append(timer.times)
-    matmul = np.min(np.array(product_times), axis=0).sum()
-    return best, float(matmul)
+    return best, modes, learner
 
 
 BREAKDOWN = ("products", "activation passes", "optimiser, clip, soft update", "other ops")
@@ -162,15 +171,11 @@ def update_breakdown(method: str, repeats: int) -> tuple[float, dict[str, float]
     from torch.utils._python_dispatch import TorchDispatchMode
     from torch.utils._pytree import tree_leaves
 
-    from coopnav_advisor.maddpg.learner import LearnerSettings, MADDPGLearner
-
     clock = update_clock()
-    aten = torch.ops.aten
-    products = {aten.mm, aten.addmm, aten.bmm, aten.baddbmm}
     big = 1024 * 3 * 128 // 2
 
     def kind(func, args, out) -> str:
-        if func.overloadpacket in products:
+        if func.overloadpacket in PRODUCTS:
             return "products"
         name = func.overloadpacket.__name__
         if name.startswith("_foreach") or name.startswith("_fused"):
@@ -192,20 +197,8 @@ def update_breakdown(method: str, repeats: int) -> tuple[float, dict[str, float]
             self.calls.append((kind(func, args, out), elapsed))
             return out
 
-    torch.manual_seed(0)
-    learner = MADDPGLearner(3, 14, LearnerSettings(method=method))
-    batch, critic_batch = random_batch(0), random_batch(1)
-    for _ in range(3):
-        learner.update(batch, critic_batch)
-    best, runs = float("inf"), []
-    for _ in range(repeats):
-        start = clock()
-        learner.update(batch, critic_batch)
-        best = min(best, clock() - start)
-        timer = Timer()
-        with timer:
-            learner.update(batch, critic_batch)
-        runs.append(timer.calls)
+    best, timers, learner = interleaved_updates(method, repeats, Timer)
+    runs = [timer.calls for timer in timers]
     kinds = [k for k, _ in runs[0]]
     same = [run for run in runs if [k for k, _ in run] == kinds]  # a rare branch adds calls
     fastest = np.min(np.array([[t for _, t in run] for run in same]), axis=0)

@@ -175,3 +175,21 @@ def test_fused_adam_steps_like_the_textbook_loop() -> None:
     for a, b in zip(*(net.parameters() for net in nets)):
         torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-7)
     assert optims[0].param_groups[0]["fused"]
+
+
+def test_a_state_saved_by_foreach_adam_resumes_fused() -> None:
+    torch.manual_seed(0)
+    learner = MADDPGLearner(N, OBS, LearnerSettings(method="advisor"))
+    learner.update(make_batch(0))
+    state = copy.deepcopy(learner.state_dict())
+    for name in ("actor_optim", "critic_optim", "aux_optim"):  # as the earlier code wrote them
+        for group in state[name]["param_groups"]:
+            group.update(foreach=True, fused=None)
+    resumed = MADDPGLearner(N, OBS, LearnerSettings(method="advisor"))
+    resumed.load_state_dict(state)
+    for optim in (resumed.actor_optim, resumed.critic_optim, resumed.aux_optim):
+        assert all(g["fused"] and not g["foreach"] for g in optim.param_groups)
+    learner.update(make_batch(1))
+    resumed.update(make_batch(1))
+    for a, b in zip(learner.actor.parameters(), resumed.actor.parameters()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
