@@ -36,7 +36,7 @@ def test_learned_start_gradients_are_exact():
 
 
 def test_learned_start_matches_the_autograd_reference():
-    args = _inputs(T=9, B=4, H=3, seed=1)
+    args = _inputs(T=37, B=4, H=3, seed=1)  # more steps than the backward's blocks of 16
     ours = masked_lstm(*args[:5], start=args[5])
     reference = _reference(*args)
     torch.testing.assert_close(ours, reference)
@@ -56,7 +56,7 @@ def test_population_gradients_are_exact():
 def test_population_equals_each_draw_alone(learned):
     """Draw k of a stacked call gives draw k's own call: values and every gradient."""
     K = 3
-    xw, h0, c0, keep, weight, start = _inputs(T=8, B=4, H=3, K=K, seed=3, dtype=torch.float)
+    xw, h0, c0, keep, weight, start = _inputs(T=20, B=4, H=3, K=K, seed=3, dtype=torch.float)
     start = start if learned else None
     out = masked_lstm(xw, h0, c0, keep, weight, start=start)
     loss_weights = torch.randn(out.shape)

@@ -28,6 +28,9 @@ from torch.autograd.function import once_differentiable
 
 __all__ = ["masked_lstm", "lstm_cell", "reset_state", "masked_gru"]
 
+#: the backward computes its local derivatives this many steps at a time
+_BLOCK = 16
+
 
 def _recurrent_product(xw: torch.Tensor, h: torch.Tensor, weight_hh_t: torch.Tensor,
                        out: torch.Tensor | None = None) -> torch.Tensor:
@@ -115,13 +118,6 @@ class _MaskedLSTM(torch.autograd.Function):
         h_prev, c_prev, gates, tanh_c, keep, weight_hh = ctx.saved_tensors
         T, H = h_prev.shape[0], h_prev.shape[-1]
         batched = weight_hh.dim() == 3
-        i, f, gg, o = gates.split(H, dim=-1)
-        # every step's local derivatives at once (a few large ops instead of many small ones per step):
-        # d(i, f, g pre-activations) = dc * dc_coef, d(o) = dh * dh_coef, dc += dh * dc_from_dh
-        dc_coef = torch.cat([gg * i * (1.0 - i), c_prev * f * (1.0 - f), i * (1.0 - gg * gg)], -1)
-        dc_coef = dc_coef.view(*dc_coef.shape[:-1], 3, H)
-        dh_coef = tanh_c * o * (1.0 - o)
-        dc_from_dh = o * (1.0 - tanh_c * tanh_c)
         grad_gates = torch.empty_like(gates)
         grad_ifg = grad_gates[..., : 3 * H].unflatten(-1, (3, H))
         grad_o = grad_gates[..., 3 * H :]
@@ -129,18 +125,29 @@ class _MaskedLSTM(torch.autograd.Function):
         grad_entering = torch.empty_like(h_prev) if ctx.has_start else None
         dh_next = grad_out.new_zeros(h_prev.shape[1:])
         dc_next = grad_out.new_zeros(h_prev.shape[1:])
-        for t in reversed(range(T)):
-            dh = grad_out[t] + dh_next
-            dc = torch.addcmul(dc_next, dh, dc_from_dh[t])
-            torch.mul(dc_coef[t], dc.unsqueeze(-2), out=grad_ifg[t])
-            torch.mul(dh_coef[t], dh, out=grad_o[t])
-            dh_entering = torch.bmm(grad_gates[t], weight_hh) if batched else grad_gates[t] @ weight_hh
-            dc_entering = dc * f[t]
-            if grad_entering is not None:
-                torch.add(dh_entering, dc_entering, out=grad_entering[t])
-            # the reset at step t cuts the gradient flowing to the previous step
-            dh_next = dh_entering * keep[t]
-            dc_next = dc_entering * keep[t]
+        for first in range((T - 1) // _BLOCK * _BLOCK, -1, -_BLOCK):
+            # a block of steps' local derivatives at once: few ops, on tensors small enough to stay
+            # in cache. d(i, f, g pre-activations) = dc * dc_coef, d(o) = dh * dh_coef, dc += dh * dc_from_dh
+            block = slice(first, min(first + _BLOCK, T))
+            i, f, gg, o = gates[block].split(H, dim=-1)
+            tc = tanh_c[block]
+            dc_coef = torch.cat([gg * i * (1.0 - i), c_prev[block] * f * (1.0 - f), i * (1.0 - gg * gg)], -1)
+            dc_coef = dc_coef.unflatten(-1, (3, H))
+            dh_coef = tc * o * (1.0 - o)
+            dc_from_dh = o * (1.0 - tc * tc)
+            for j in reversed(range(block.stop - first)):
+                t = first + j
+                dh = grad_out[t] + dh_next
+                dc = torch.addcmul(dc_next, dh, dc_from_dh[j])
+                torch.mul(dc_coef[j], dc.unsqueeze(-2), out=grad_ifg[t])
+                torch.mul(dh_coef[j], dh, out=grad_o[t])
+                dh_entering = torch.bmm(grad_gates[t], weight_hh) if batched else grad_gates[t] @ weight_hh
+                dc_entering = dc * f[j]
+                if grad_entering is not None:
+                    torch.add(dh_entering, dc_entering, out=grad_entering[t])
+                # the reset at step t cuts the gradient flowing to the previous step
+                dh_next = dh_entering * keep[t]
+                dc_next = dc_entering * keep[t]
         if batched:  # per draw: (4H, T*B) @ (T*B, H)
             K = weight_hh.shape[0]
             gg_k = grad_gates.transpose(0, 1).reshape(K, -1, 4 * H)
