@@ -39,7 +39,7 @@ from coopnav_advisor.experiments.executors import LocalExecutor
 from coopnav_advisor.experiments.sweep import run_sweep
 
 
-def write_spec(path: Path, task: str, routine: str, k: int, steps: int) -> Path:
+def write_spec(path: Path, task: str, routine: str, k: int, steps: int, eval_episodes: int | None) -> Path:
     path.write_text(textwrap.dedent(f"""
         name = "population-speed"
         task = "{task}"
@@ -50,7 +50,7 @@ def write_spec(path: Path, task: str, routine: str, k: int, steps: int) -> Path:
         [fixed]
         total_steps = {steps}
         eval_every = {steps // 4}
-    """))
+    """) + (f"eval_episodes = {eval_episodes}\n" if eval_episodes else ""))
     return path
 
 
@@ -162,6 +162,9 @@ def main() -> None:
     parser.add_argument("--k", type=int, nargs="+", default=[10])
     parser.add_argument("--steps", type=int, default=60000, help="budget per draw (env steps)")
     parser.add_argument("--cores", type=int, default=2)
+    parser.add_argument("--eval-episodes", type=int, default=None,
+                        help="validation episodes per evaluation (default: the task's 1000; fewer keeps a shortened "
+                             "run's four evaluations from outweighing its training)")
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--parts", action="store_true", help="time one update and one rollout, single vs population")
     args = parser.parse_args()
@@ -169,11 +172,12 @@ def main() -> None:
         for k in args.k:
             time_parts(args.task, args.routine, k)
         return
-    print(f"{args.task} / {args.routine}, {args.steps} steps per draw, {args.cores} cores")
+    print(f"{args.task} / {args.routine}, {args.steps} steps per draw, {args.cores} cores, "
+          f"{args.eval_episodes or 'the task default of'} validation episodes per evaluation")
     print(f"{'K':>4} {'way':<16} {'wall s':>8} {'draws/h':>9} {'vs pool':>8}")
     with tempfile.TemporaryDirectory() as tmp:
         for k in args.k:
-            spec = write_spec(Path(tmp) / f"k{k}.toml", args.task, args.routine, k, args.steps)
+            spec = write_spec(Path(tmp) / f"k{k}.toml", args.task, args.routine, k, args.steps, args.eval_episodes)
             ways = [("pool", args.cores, 1, 1), ("population x1", 1, args.cores, k),
                     (f"population x{args.cores}", args.cores, 1, -(-k // args.cores))]
             pool_wall = None
