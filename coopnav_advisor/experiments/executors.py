@@ -14,8 +14,9 @@ trial at any time:
 - a killed run resumes from its last checkpoint, or starts over when it never wrote one.
 
 A population holds every one of its trials' locks while it trains, and its trials' run
-directories are those of single runs. Every worker appends what it did to ``RUNS/events.log`` (one JSON object a line: start, finish,
-read), which is how a sweep's history can be checked after the fact.
+directories are those of single runs. Every worker appends what it did to ``RUNS/events.log``
+(one JSON object a line: start, finish, read), which is how a sweep's history can be checked
+after the fact.
 """
 
 from __future__ import annotations
