@@ -163,6 +163,18 @@ def test_several_grids_run_the_trials_of_each():
         ("dagger", {"seed": 0}), ("dagger", {"seed": 1}), ("dagger", {"seed": 2, "visibility": 0.8})]
 
 
+def test_a_grid_fixing_a_hyperparameter_leaves_the_others_drawing_it():
+    s = spec(routines=["advisor"], draws=3, fixed={"total_steps": 2000},
+             grid=[{"seed": [1, 2]}, {"alpha": [0.5], "seed": [7]}])
+    trials = s.trials()
+    drawn, fixed = trials[:6], trials[6:]
+    assert all("alpha" in t.params and "alpha" in t.varied for t in drawn)  # the first grid still searches alpha
+    assert len({t.params["alpha"] for t in drawn}) > 1
+    assert len(fixed) == 3 and all(t.params["alpha"] == 0.5 and "lr" in t.params for t in fixed)
+    alone = spec(routines=["advisor"], draws=3, fixed={"total_steps": 2000}, grid={"seed": [1, 2]})
+    assert [t.params for t in alone.trials()] == [t.params for t in drawn]  # the same draws as that grid alone
+
+
 def test_several_grids_in_toml(tmp_path):
     path = tmp_path / "grids.toml"
     path.write_text(textwrap.dedent("""

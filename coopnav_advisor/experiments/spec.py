@@ -135,16 +135,18 @@ class SweepSpec:
         """The routines one grid runs: its ``method`` list, else the spec's ``routines``."""
         return tuple(grid["method"]) if "method" in grid else self.routines
 
-    def space_for(self, routine: str) -> dict[str, Distribution]:
-        """What ``routine`` draws: the paper's space for it (grid tasks) with the spec's changes,
-        less whatever ``[fixed]`` or ``[grid]`` sets."""
+    def space_for(self, routine: str, grid: Mapping[str, tuple] | None = None) -> dict[str, Distribution]:
+        """What ``routine`` draws in ``grid`` (default: any grid): the paper's space for it (grid
+        tasks) with the spec's changes, less whatever ``[fixed]`` or that grid sets."""
         if self.draws is None:
             return {}
         space = searched_for(routine, self.space, paper_space=self.trainer is GRID)
-        return {k: v for k, v in space.items() if k not in self.fixed and k not in self.grid}
+        grid = self.grid if grid is None else grid
+        return {k: v for k, v in space.items() if k not in self.fixed and k not in grid}
 
     def _streams(self) -> dict[str, list[Any]]:
-        names = {name: dist for routine in self.routines for name, dist in self.space_for(routine).items()}
+        names = {name: dist for grid in self.grids for routine in self.routines_of(grid)
+                 for name, dist in self.space_for(routine, grid).items()}
         streams = {}
         for name, dist in names.items():
             if self.sampler == "released" and name in PAPER_SPACE:
@@ -163,7 +165,7 @@ class SweepSpec:
         trials = []
         for task in self.tasks:
             for routine in self.routines_of(grid):
-                space = self.space_for(routine)
+                space = self.space_for(routine, grid)
                 draw_seed = self.draws is not None and "seed" not in self.fixed and "seed" not in grid \
                     and "seed" not in space
                 varied = tuple(sorted(set(space) | set(grid_keys) | ({"seed"} if draw_seed else set())))
