@@ -193,6 +193,27 @@ def test_a_killed_population_resumes_like_single_runs(tmp_path, monkeypatch):
     _assert_same_run(tmp_path / "copy" / "d0", tmp_path / "d0")
 
 
+def test_each_draw_of_a_population_is_its_own_single_run(tmp_path):
+    """K = 2 with different learning rates, seeds and stage splits, a whole (short) run each."""
+    kw = [dict(seed=0, lr=1e-3, stage_split=0.3), dict(seed=5, lr=8e-3, stage_split=0.7)]
+    train_population([_cfg(tmp_path / "pop", f"d{k}", method="dagger_then_advisor", **x) for k, x in enumerate(kw)])
+    for k, x in enumerate(kw):
+        train(_cfg(tmp_path / "single", f"d{k}", method="dagger_then_advisor", **x))
+        _assert_same_run(tmp_path / "single" / f"d{k}", tmp_path / "pop" / f"d{k}")
+
+
+def test_resuming_a_run_without_a_resume_point_fails_before_writing(tmp_path, monkeypatch):
+    cfgs = [_cfg(tmp_path, f"d{k}", seed=k) for k in range(2)]
+    real = kill_at_call(monkeypatch, population_module, "population_update", 1)  # before the first resume point
+    with pytest.raises(KeyboardInterrupt):
+        train_population(cfgs)
+    monkeypatch.setattr(population_module, "population_update", real)
+    before = (tmp_path / "d0" / "config.json").read_text()
+    with pytest.raises(checkpoint.CheckpointNotFoundError):
+        train_population(cfgs, resume=True)
+    assert (tmp_path / "d0" / "config.json").read_text() == before  # no resume recorded
+
+
 def test_what_cannot_train_as_one_population(tmp_path):
     a = _cfg(tmp_path, "a")
     with pytest.raises(ValueError, match="differ only in seed, lr, alpha, stage_split, name; total_steps"):

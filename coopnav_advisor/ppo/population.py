@@ -285,26 +285,32 @@ def _save_resume_point(run: RunDirectory, model: StackedModel, optimizer: Stacke
 
 
 def _restored_step(cfg: TrainConfig) -> int | None:
-    """The step a killed run resumes from, or None when it has nothing to resume."""
+    """The step a killed run resumes from (read from its resume point itself, which is written
+    before its card), or None for a run not started yet; a clear error for a run that cannot
+    resume (killed before its first resume point, or finished)."""
     run = RunDirectory(Path(cfg.out_dir) / cfg.name)
-    card = run.checkpoints / "last.json"
-    if not (run.exists() and card.is_file()) or (run.path / run.SUMMARY).is_file():
+    if not run.exists():
         return None
-    return int(checkpoint.read_json(card)["step"])
+    run.check_resumable()
+    tensors, _ = checkpoint.load_checkpoint(run.checkpoints / "last.pt")  # CheckpointNotFoundError if none yet
+    return int(tensors["counters"]["step"])
 
 
 def train_population(configs: list[TrainConfig], *, resume: bool = False) -> list[dict[str, Any]]:
     """Train ``configs`` as one population (see the module docstring); returns each run's summary.
 
     With ``resume``, every run that has a resume point continues from it (runs killed at different
-    steps continue as separate populations) and the others start; without, an existing run is
-    never overwritten (``coopnav_advisor.runs.RunExistsError``).
+    steps continue as separate populations) and the runs not started yet start; a run directory
+    without a resume point (killed before its first one) is an error, before anything is
+    written (delete it to start that run over). Without ``resume``, an existing run is never
+    overwritten (``coopnav_advisor.runs.RunExistsError``).
     """
     cfgs = check_population(configs)
     if resume:
         by_step: dict[int, list[int]] = defaultdict(list)
         for k, c in enumerate(cfgs):
-            by_step[_restored_step(c) or 0].append(k)
+            step = _restored_step(c)
+            by_step[-1 if step is None else step].append(k)
         if len(by_step) > 1:  # lockstep needs one step: each group of runs continues on its own
             summaries: dict[int, dict[str, Any]] = {}
             for members in by_step.values():
@@ -356,8 +362,12 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
             optimizer.load_draw(k, tensors["optimizer"])
             generators[k].set_state(tensors["torch_rng"])
             rngs[k].bit_generator.state = tensors["rng"]
-            counters = dict(tensors["counters"])  # the same in every draw (lockstep) but for:
-            recent[k] = counters.pop("recent_lengths")
+            restored = dict(tensors["counters"])  # the same in every draw (lockstep) but for:
+            recent[k] = restored.pop("recent_lengths")
+            if k and restored["step"] != counters["step"]:
+                raise ValueError(f"the runs of a population resume from one step; {run.path} is at step "
+                                 f"{restored['step']}, {runs[0].path} at {counters['step']}")
+            counters = restored
     env_seeds = [c.seed if not any(resuming) else c.seed * 1_000_003 + counters["step"] for c in cfgs]
     draws = _Draws(cfgs, generators, rngs, env_seeds)
     collector = _Collector(draws, model)
