@@ -51,3 +51,17 @@ def test_a_population_sweep_reruns_nothing(tmp_path):
     first = run_sweep(spec, tmp_path / "out", InProcess(), threads=1, echo=lambda _: None, population=2)
     again = run_sweep(spec, tmp_path / "out", InProcess(), threads=1, echo=lambda _: None, population=2)
     assert first.ran == 2 and again.ran == 0 and again.complete
+
+
+def test_trials_that_cannot_train_together_run_one_by_one(tmp_path):
+    spec = write_spec(tmp_path / "s.toml", routines=("bc",), draws=2, total_steps=2000, eval_every=1000,
+                      extra="early_stop = true\n")  # populations refuse early stops
+    result = run_sweep(spec, tmp_path / "out", InProcess(), threads=1, echo=lambda _: None, population=2)
+    assert result.complete and result.ran == 2
+    assert {r["population"] for r in load_records(tmp_path / "out").values()} == {1}
+
+
+def test_population_must_be_a_positive_integer(tmp_path):
+    spec = write_spec(tmp_path / "s.toml", routines=("bc",), draws=1)
+    with pytest.raises(ValueError, match="population must be a positive integer"):
+        run_sweep(spec, tmp_path / "out", InProcess(), threads=1, echo=lambda _: None, population=0)

@@ -158,12 +158,19 @@ def run_trial(trial: Trial, runs_root: str, threads: int = 1) -> TrialOutcome:
 
 def run_population(trials: tuple[Trial, ...], runs_root: str, threads: int = 1) -> list[TrialOutcome]:
     """``run_trial`` for trials of one grid routine at once: the unfinished ones train (or resume)
-    as one population; every trial's outcome, in order."""
+    as one population; every trial's outcome, in order. Trials whose configs cannot train
+    together (``ppo.population.check_population``) run one after another instead; an error
+    while the population trains is every one of its trials' error."""
     trainer = trainer_for(trials[0].task)
     root = Path(runs_root)
     root.mkdir(parents=True, exist_ok=True)
+    try:
+        trainer.check_population([trainer.make_config(t.task, t.routine, dict(t.params), root / t.dir_name, threads)
+                                  for t in trials])
+    except ValueError:
+        return [run_trial(trial, runs_root, threads) for trial in trials]
     with contextlib.ExitStack() as locks:
-        for trial in trials:
+        for trial in sorted(trials, key=lambda t: t.trial_id):  # one order for every worker: no deadlock
             locks.enter_context(_trial_lock(root / LOCKS_DIR / f"{trial.trial_id}.lock"))
         start = time.time()
         todo = [t for t in trials if not trainer.finished(root / t.dir_name)]
@@ -186,7 +193,8 @@ def run_population(trials: tuple[Trial, ...], runs_root: str, threads: int = 1) 
             _log_event(root, "finish" if trained else "read", trial, wall_time=round(wall, 2))
             outcomes.append(TrialOutcome(trial.trial_id, trainer.curve(run_dir),
                                          json.loads((run_dir / "config.json").read_text()), trained,
-                                         resumed.get(trial.trial_id, False), wall, population=len(todo) or 1))
+                                         resumed.get(trial.trial_id, False), wall,
+                                         population=len(todo) if trained else 1))
     return outcomes
 
 

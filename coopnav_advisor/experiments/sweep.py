@@ -199,6 +199,8 @@ def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, thre
     ``population``: train up to this many draws of one grid routine side by side in one job
     (``coopnav_advisor.ppo.population``; routines it cannot batch run one trial per job).
     """
+    if isinstance(population, bool) or not isinstance(population, int) or population < 1:
+        raise ValueError(f"population must be a positive integer (1: one trial per job), got {population!r}")
     spec = load_spec(spec_path)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -90,6 +90,12 @@ class Trainer:
 
         return supports(task, routine)
 
+    def check_population(self, configs: list[Any]) -> None:
+        """A ValueError if the runs of ``configs`` cannot train as one population."""
+        from coopnav_advisor.ppo.population import check_population
+
+        check_population(configs)
+
     def train_population(self, configs: list[Any], resume: bool) -> None:
         """Train the runs of ``configs`` as one population; with ``resume``, those with a
         checkpoint continue from it."""

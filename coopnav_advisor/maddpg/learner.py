@@ -372,7 +372,7 @@ class MADDPGLearner:
 
 def _adam(params, lr: float) -> torch.optim.Adam:
     """Adam with its fused kernel: one call per step for all of a network's parameters (the
-    small networks' steps are otherwise mostly per-tensor overhead); the same update."""
+    small networks' steps are otherwise mostly per-tensor overhead); the same update up to float rounding."""
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 

@@ -1,14 +1,16 @@
 """Population training: K hyperparameter draws of one grid routine, side by side in one process.
 
 ``train_population(configs)`` trains the K runs ``configs`` at once and leaves K run directories
-that cannot be told from those of ``ppo.train``: the same files, the same checkpoints (a draw's
-``last.pt`` resumes as a single run, and a single run's as a draw). Draw k is the single run of
-``configs[k]``: its model is initialised from ``torch.manual_seed(seed)`` as there, its actions
-and minibatch orders come from a generator in the state the single run's global generator would
-be in, its teacher forcing from its own numpy generator, its episodes from its own 20
-environments, and it evaluates on the same validation episodes. So K = 1 reproduces ``train``, and
-each draw of a larger population reproduces its own single run up to float rounding (whose
-effects grow over a long run, as between two machines).
+in the format of ``ppo.train``'s: the same files, the same checkpoints (a draw's ``last.pt``
+resumes as a single run, and a single run's as a draw); ``summary.json`` adds ``population`` (K),
+and its wall time is the population's. Draw k is the single run of ``configs[k]``: its model is
+initialised from ``torch.manual_seed(seed)`` as there, its actions and minibatch orders come from
+a generator in the state the single run's global generator would be in, its teacher forcing from
+its own numpy generator, its episodes from its own 20 environments, and it evaluates on the same
+validation episodes. So each draw, K = 1 included, reproduces its single run up to float
+rounding: the batched products sum in another order. Rounding grows over a long run, as between
+two machines, and fastest where a branch flips on it (the PPO surrogate at clip 0, a stage's last
+update).
 
 What the draws share is the work per operation: one batched forward and backward of
 ``ppo.stacked.StackedModel`` for all K, one optimiser step of ``StackedAdam``. What may differ
