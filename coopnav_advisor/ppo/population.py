@@ -250,15 +250,16 @@ def evaluate_population(model: StackedModel, task: str, env_kwargs: dict, episod
     success = np.zeros((K, episodes), dtype=bool)
     while alive.any():
         logits, _, _, state = model.step(obs, state, starts)
-        steps = [env.step(sample_actions(logits[k], g).numpy()) for k, (env, g) in enumerate(zip(envs, generators))]
-        r = np.stack([s[1] for s in steps])
-        term, trunc = np.stack([s[2] for s in steps]), np.stack([s[3] for s in steps])
-        returns[alive] += r[alive]
-        lengths[alive] += 1
-        success |= alive & term & (r > 0)
-        alive &= ~(term | trunc)
-        obs = torch.stack([torch.from_numpy(env.reset_done(d)) for env, d in zip(envs, term | trunc)])
-        starts = torch.from_numpy(term | trunc)
+        # a draw whose episodes have all ended is left alone: its results are final, and its
+        # environments would only start (and, on the crossings, generate) episodes no one reads
+        for k in np.flatnonzero(alive.any(1)):
+            _, r, term, trunc, _ = envs[k].step(sample_actions(logits[k], generators[k]).numpy())
+            returns[k, alive[k]] += r[alive[k]]
+            lengths[k, alive[k]] += 1
+            success[k] |= alive[k] & term & (r > 0)
+            alive[k] &= ~(term | trunc)
+            obs[k] = torch.from_numpy(envs[k].reset_done(term | trunc))
+            starts[k] = torch.from_numpy(term | trunc)
     return [{"mean_return": float(returns[k].mean()), "mean_episode_length": float(lengths[k].mean()),
              "success_rate": float(success[k].mean())} for k in range(K)]
 

@@ -32,8 +32,9 @@ from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
 __all__ = ["StackedModel", "StackedAdam", "clip_grad_norm_per_draw", "per_draw_linear"]
 
-#: the contents trick of ``MiniGridActorCritic.input_projection`` pays from this many rows per draw
-_CONTENTS_TRICK_ROWS = 256
+#: the contents trick of ``MiniGridActorCritic.input_projection`` pays from this many rows per draw (a
+#: population finds the contents once for all its draws: it pays earlier than in a single model)
+_CONTENTS_TRICK_ROWS = 64
 
 
 def per_draw_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
