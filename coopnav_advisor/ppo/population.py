@@ -43,8 +43,9 @@ from tqdm import tqdm
 from coopnav_advisor import checkpoint
 from coopnav_advisor.grid import CROSSING_TASKS, make_batched
 from coopnav_advisor.ppo.config import TrainConfig
-from coopnav_advisor.ppo.ppo import (EARLY_STOP_EPISODES, EVAL_FIELDS, GRID_KIND, GRID_RUN_KIND, METRIC_FIELDS,
-                                     VALIDATION_SEED, advance_schedules, build_run_model)
+from coopnav_advisor.ppo.ppo import (EARLY_STOP_EPISODES, EVAL_FIELDS, METRIC_FIELDS, VALIDATION_SEED,
+                                     advance_schedules, build_run_model, metrics_row, save_checkpoint,
+                                     validation_goals, write_resume_point)
 from coopnav_advisor.ppo.rollout import Rollout, gae, sample_actions
 from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, Stage, compose_policy_loss, plan, stage_index, value_loss
 from coopnav_advisor.ppo.stacked import StackedAdam, StackedModel, clip_grad_norm_per_draw
@@ -241,7 +242,7 @@ def evaluate_population(model: StackedModel, task: str, env_kwargs: dict, episod
     K = model.K
     envs = [make_batched(task, episodes, seed=seed, **env_kwargs) for _ in range(K)]
     generators = [torch.Generator().manual_seed(seed) for _ in range(K)]
-    goals = 1 + np.arange(episodes) % 3 if task == "poisoned_doors" else None  # crossing: random layouts
+    goals = validation_goals(task, episodes)
     obs = torch.stack([torch.from_numpy(env.reset(goals=goals)) for env in envs])
     state = model.initial_state(episodes)
     starts = torch.ones(K, episodes, dtype=torch.bool)
@@ -271,20 +272,12 @@ def _counters(cfg: TrainConfig) -> dict[str, Any]:
             "next_ckpt": cfg.checkpoint_every or math.inf}
 
 
-def _save_model(path: Path, model: StackedModel, k: int, cfg: TrainConfig, metrics: dict[str, Any]) -> None:
-    checkpoint.save_checkpoint(path, model.draw_state_dict(k), {"kind": GRID_KIND, "config": asdict(cfg),
-                                                               "metrics": metrics})
-
-
 def _save_resume_point(run: RunDirectory, model: StackedModel, optimizer: StackedAdam, draws: _Draws, k: int,
                        cfg: TrainConfig, lr: float, counters: dict, last_eval: dict) -> None:
     """Draw ``k``'s ``last.pt``, in the format of ``ppo.train``'s (its global generator = the draw's)."""
-    state = {"model": model.draw_state_dict(k), "optimizer": optimizer.draw_state_dict(k, lr),
-             "torch_rng": draws.generators[k].get_state(), "rng": draws.rngs[k].bit_generator.state,
-             "counters": dict(counters), "extras": {}}
-    checkpoint.save_checkpoint(run.checkpoints / "last.pt", state,
-                               {"kind": GRID_RUN_KIND, "config": asdict(cfg), "step": counters["step"],
-                                "metrics": last_eval})
+    write_resume_point(run, {"model": model.draw_state_dict(k), "optimizer": optimizer.draw_state_dict(k, lr),
+                             "torch_rng": draws.generators[k].get_state(), "rng": draws.rngs[k].bit_generator.state,
+                             "counters": dict(counters), "extras": {}}, cfg, last_eval)
 
 
 def _restored_step(cfg: TrainConfig) -> int | None:
@@ -421,14 +414,8 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
                     recent[k] = []
                 elif now[k].teacher_forcing == 0.0:
                     recent[k] = (recent[k] + lengths)[-EARLY_STOP_EPISODES:]
-                log.write({
-                    "step": step, "wall_time": wall, "stage": now[k].label,
-                    "teacher_forcing": round(now[k].teacher_forcing, 4),
-                    "mean_reward": float(np.mean(rollout.finished_returns[k])) if lengths else "",
-                    "mean_episode_length": float(np.mean(lengths)) if lengths else "",
-                    "episodes": len(lengths), "clip": round(float(clip[k]), 5), "lr": float(lr[k]),
-                    **{name: round(float(value[k]), 6) for name, value in stats.items()},
-                })
+                log.write(metrics_row(step, wall, now[k], rollout.finished_returns[k], lengths, float(clip[k]),
+                                      float(lr[k]), {name: float(value[k]) for name, value in stats.items()}))
             finished = counters["update"] == num_updates
             eval_due, ckpt_due = advance_schedules(counters, step, first)
             if not finished:
@@ -441,7 +428,8 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
                                            {**counters, "recent_lengths": recent[k]}, last_eval[k])
                 if ckpt_due:
                     for k, (run, c) in enumerate(zip(runs, cfgs)):
-                        _save_model(run.checkpoints / f"step{step}.pt", model, k, c, {"step": step, **last_eval[k]})
+                        save_checkpoint(run.checkpoints / f"step{step}.pt", model.draw_state_dict(k), c,
+                                        {"step": step, **last_eval[k]})
             bar.update(steps_per_update)
         finals = run_eval(counters["step"])
     finally:
@@ -454,7 +442,7 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
         summary = {"name": c.name, "task": c.task, "method": c.method, "seed": c.seed, "steps": counters["step"],
                    "stopped_early": False, "wall_time": round(wall, 2),
                    "steps_per_second": round(counters["step"] / wall, 1), "population": K, **finals[k]}
-        _save_model(run.checkpoints / "final.pt", model, k, c, summary)
+        save_checkpoint(run.checkpoints / "final.pt", model.draw_state_dict(k), c, summary)
         run.write_json(run.SUMMARY, summary)
         summaries.append(summary)
     return summaries

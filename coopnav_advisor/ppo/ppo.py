@@ -51,6 +51,16 @@ VALIDATION_SEED = 2**31 - 1
 EARLY_STOP_EPISODES, EARLY_STOP_TOLERANCE = 50, 0.05
 
 
+def validation_goals(task: str, episodes: int) -> np.ndarray | None:
+    """The validation episodes' goals: balanced (each corner / good door equally often) to cut the
+    evaluation's variance; None for the crossings (random layouts from the validation seeds)."""
+    if task == "lighthouse":
+        return np.arange(episodes) % 4
+    if task == "poisoned_doors":
+        return 1 + np.arange(episodes) % 3
+    return None
+
+
 @torch.no_grad()
 def evaluate(
     model: nn.Module, task: str, env_kwargs: dict, episodes: int, seed: int = VALIDATION_SEED,
@@ -65,10 +75,7 @@ def evaluate(
     """
     env = make_batched(task, episodes, seed=seed, **env_kwargs)
     generator = torch.Generator().manual_seed(seed)
-    # balanced goals (each corner / good door equally often) to cut the evaluation's variance
-    goals = (np.arange(episodes) % 4 if task == "lighthouse" else
-             1 + np.arange(episodes) % 3 if task == "poisoned_doors" else None)  # crossing: random layouts
-    obs = torch.from_numpy(env.reset(goals=goals))
+    obs = torch.from_numpy(env.reset(goals=validation_goals(task, episodes)))
     state = model.initial_state(episodes)
     starts = torch.ones(episodes, dtype=torch.bool)
     alive = np.ones(episodes, dtype=bool)
@@ -99,10 +106,12 @@ def build_run_model(cfg: TrainConfig) -> nn.Module:
                        start_state=cfg.start_state)
 
 
-def save_checkpoint(path: Path, model: nn.Module, config: TrainConfig, metrics: dict[str, Any]) -> None:
-    """Write ``path`` (.pt state_dict) and its JSON card (.json), each atomically."""
-    checkpoint.save_checkpoint(path, model.state_dict(),
-                               {"kind": GRID_KIND, "config": asdict(config), "metrics": metrics})
+def save_checkpoint(path: Path, model: nn.Module | dict[str, torch.Tensor], config: TrainConfig,
+                    metrics: dict[str, Any]) -> None:
+    """Write ``path`` (.pt state_dict of ``model``, or the state_dict itself) and its JSON card
+    (.json), each atomically."""
+    state_dict = model.state_dict() if isinstance(model, nn.Module) else model
+    checkpoint.save_checkpoint(path, state_dict, {"kind": GRID_KIND, "config": asdict(config), "metrics": metrics})
 
 
 def load_checkpoint(path: str | os.PathLike) -> tuple[nn.Module, TrainConfig]:
@@ -263,14 +272,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                 counters["recent_lengths"] = []
             elif stage.teacher_forcing == 0.0:
                 counters["recent_lengths"] = (counters["recent_lengths"] + lengths)[-EARLY_STOP_EPISODES:]
-            metrics_log.write({
-                "step": step, "wall_time": round(time.time() - start_time, 2), "stage": stage.label,
-                "teacher_forcing": round(stage.teacher_forcing, 4),
-                "mean_reward": float(np.mean(rollout.finished_returns)) if lengths else "",
-                "mean_episode_length": float(np.mean(lengths)) if lengths else "",
-                "episodes": len(lengths), "clip": round(clip, 5), "lr": lr,
-                **{name: round(value, 6) for name, value in stats.items()},
-            })
+            metrics_log.write(metrics_row(step, round(time.time() - start_time, 2), stage,
+                                          rollout.finished_returns if lengths else [], lengths, clip, lr, stats))
             recent = counters["recent_lengths"]
             # the released criterion watches the student's own episodes in the run's last stage
             stopped_early = (optimal_length is not None and k == len(stages) - 1 and stage.teacher_forcing == 0.0
@@ -307,6 +310,18 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     save_checkpoint(run.checkpoints / "final.pt", model, cfg, summary)
     run.write_json(run.SUMMARY, summary)
     return summary
+
+
+def metrics_row(step: int, wall_time: float, stage, returns: list[float], lengths: list[int], clip: float, lr: float,
+                stats: dict[str, float]) -> dict[str, Any]:
+    """One update's row of ``metrics.csv`` (``METRIC_FIELDS``): its stage, the episodes that ended
+    in its rollout, its clip and learning rate, and the update's statistics."""
+    return {"step": step, "wall_time": wall_time, "stage": stage.label,
+            "teacher_forcing": round(stage.teacher_forcing, 4),
+            "mean_reward": float(np.mean(returns)) if lengths else "",
+            "mean_episode_length": float(np.mean(lengths)) if lengths else "",
+            "episodes": len(lengths), "clip": round(clip, 5), "lr": lr,
+            **{name: round(value, 6) for name, value in stats.items()}}
 
 
 def advance_schedules(counters: dict[str, Any], step: int, cfg: TrainConfig) -> tuple[bool, bool]:
@@ -359,11 +374,16 @@ class _Extras:
 
 
 def _save_resume_point(run: RunDirectory, model, optimizer, rng, cfg, counters, last_eval, extras: _Extras) -> None:
-    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-             "torch_rng": torch.get_rng_state(), "rng": rng.bit_generator.state, "counters": dict(counters),
-             "extras": extras.state()}
+    write_resume_point(run, {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                             "torch_rng": torch.get_rng_state(), "rng": rng.bit_generator.state,
+                             "counters": dict(counters), "extras": extras.state()}, cfg, last_eval)
+
+
+def write_resume_point(run: RunDirectory, state: dict[str, Any], cfg: TrainConfig, last_eval: dict[str, float]) -> None:
+    """``checkpoints/last.pt``, what ``train(resume=True)`` continues from: model, optimiser, torch
+    and numpy generator states, counters and extras, with its card."""
     checkpoint.save_checkpoint(run.checkpoints / "last.pt", state,
-                               {"kind": GRID_RUN_KIND, "config": asdict(cfg), "step": counters["step"],
+                               {"kind": GRID_RUN_KIND, "config": asdict(cfg), "step": state["counters"]["step"],
                                 "metrics": last_eval})
 
 
