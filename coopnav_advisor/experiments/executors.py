@@ -165,8 +165,9 @@ def run_population(trials: tuple[Trial, ...], runs_root: str, threads: int = 1) 
     root = Path(runs_root)
     root.mkdir(parents=True, exist_ok=True)
     try:
-        trainer.check_population([trainer.make_config(t.task, t.routine, dict(t.params), root / t.dir_name, threads)
-                                  for t in trials])
+        configs = {t.trial_id: trainer.make_config(t.task, t.routine, dict(t.params), root / t.dir_name, threads)
+                   for t in trials}
+        trainer.check_population(list(configs.values()))
     except ValueError:
         return [run_trial(trial, runs_root, threads) for trial in trials]
     with contextlib.ExitStack() as locks:
@@ -175,16 +176,14 @@ def run_population(trials: tuple[Trial, ...], runs_root: str, threads: int = 1) 
         start = time.time()
         todo = [t for t in trials if not trainer.finished(root / t.dir_name)]
         resumed = {}
-        configs = []
         for trial in todo:
             run_dir = root / trial.dir_name
-            configs.append(trainer.make_config(trial.task, trial.routine, dict(trial.params), run_dir, threads))
             resumed[trial.trial_id] = trainer.resumable(run_dir)
             if not resumed[trial.trial_id] and run_dir.exists():
                 shutil.rmtree(run_dir)  # killed before its first checkpoint: nothing to resume
             _log_event(root, "start", trial, resume=resumed[trial.trial_id], population=len(todo))
         if todo:
-            trainer.train_population(configs, resume=any(resumed.values()))
+            trainer.train_population([configs[t.trial_id] for t in todo], resume=any(resumed.values()))
         wall = time.time() - start
         outcomes = []
         for trial in trials:
