@@ -6,6 +6,9 @@ routines when the best of 10 random hyperparameter draws is kept, after about 30
 result files with ``stats.expected_max(final rewards, 10)``, the PoisonedDoors column comes out
 the same to the two digits printed.
 
+``TABLE_A1``: appendix Table A.1, 2D-Lighthouse without an imitation gap (j = i): the share of 25
+runs per routine and view radius i that ended within 5% of optimal after 300k steps.
+
 ``COOPNAV_VIS_1_6``: the paper's evaluation of its CoopNav students at visibility 1.6, the only
 CoopNav numbers the paper prints (docs/coopnav_reference.md). Fig. A.6 (the students at
 visibilities 0.8, 1.2, 1.8 and 2.0, four seeds) is a figure only: the appendix gives no number for
@@ -19,7 +22,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["TABLE_A5", "TABLE_A5_ORDER", "TASK_TITLES", "ROUTINE_LABELS", "COOPNAV_VIS_1_6",
+__all__ = ["TABLE_A1", "TABLE_A5", "TABLE_A5_ORDER", "TASK_TITLES", "ROUTINE_LABELS", "COOPNAV_VIS_1_6",
            "COOPNAV_TEACHER_REFERENCE"]
 
 #: Table A.5's row order (its routine numbering differs from Table A.2's).
@@ -58,6 +61,15 @@ ROUTINE_LABELS = {"ppo": "PPO", "bc": "BC", "dagger": "DAgger (†)", "bc_tf1": 
                   "bc_demo": "BC demo", "bc_demo_ppo": "BC demo + PPO", "gail": "GAIL", "advisor": "ADV",
                   "bc_tf1_then_advisor": "BC tf=1 → ADV", "dagger_then_advisor": "† → ADV",
                   "advisor_demo_ppo": "ADV demo + PPO"}
+
+#: routine -> view radius i -> the paper's share of runs near optimal (Table A.1, j = i)
+TABLE_A1: dict[str, dict[int, float]] = {
+    routine: dict(zip(range(1, 16, 2), shares)) for routine, shares in {
+        "advisor": (1, 1, 1, 1, 1, 1, 1, 1),
+        "bc": (1, 0.72, 0.52, 0.72, 0.68, 0.84, 0.96, 1),
+        "dagger": (0.88, 0.56, 0.24, 0.08, 0.52, 0.96, 1, 1),
+    }.items()
+}
 
 #: The paper's evaluation script at visibility 1.6 (mean episode return over its evaluation).
 COOPNAV_VIS_1_6 = {"advisor": -403.5, "dagger": -413.3, "bc_rl_static": -423.4, "rl": -451.1}

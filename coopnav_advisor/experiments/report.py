@@ -19,8 +19,11 @@ CoopNav sweeps (a grid over methods, visibilities and seeds) get Fig. A.6's repo
 ``fig_a6.png``, ``table.md`` and ``table.csv`` of the final return and the return at 0.2M
 steps with the seeds of each cell and the unfinished runs, ADVISOR's alphas compared).
 
-Grid axes other than the seed (a Lighthouse view radius, say) split a task into one column per
-value.
+2D-Lighthouse sweeps (every trial a Lighthouse one) get Table A.1's report instead:
+``lighthouse_report`` (the share of runs within 5% of the f^i teacher per routine and view
+radius, and a box plot of every run's final episode length).
+
+Grid axes other than the seed split a task into one column per value.
 """
 
 from __future__ import annotations
@@ -266,6 +269,10 @@ def report(out: str | Path, m: int = 10, reps: int = 500, seed: int = 0, report_
         from coopnav_advisor.experiments.coopnav_sweep_report import coopnav_report
 
         return coopnav_report(out, report_dir, teacher_episodes=teacher_episodes)
+    if {t.task for t in load_plan(out)["trials"]} == {"lighthouse"}:
+        from coopnav_advisor.experiments.lighthouse_report import lighthouse_report
+
+        return lighthouse_report(out, report_dir)
     plan, groups = load_groups(out)
     out = Path(report_dir) if report_dir is not None else out
     out.mkdir(parents=True, exist_ok=True)

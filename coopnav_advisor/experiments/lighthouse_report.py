@@ -1,0 +1,202 @@
+"""The report of a 2D-Lighthouse sweep: appendix Table A.1 and a Fig. A.3-style box plot.
+
+Table A.1 asks how often a routine trained for 300k steps ends *near optimal*: within 5% of the
+mean episode length of the f^i teacher, the rule-based expert at the student's own view radius
+i (``grid.lighthouse.expert_mean_episode_length``, exact over the four goal corners). With no
+imitation gap (j = i) that teacher is also the student's supervisor. Written by
+``advisor-sweep report DIR`` for a sweep whose every trial is a Lighthouse one:
+
+- ``table_a1.md``: one row per routine, one column per (i, j); a cell is the share of the
+  routine's runs within 5%, with its run count and a 95% Wilson interval, the paper's share beside
+  it where Table A.1 has one (j = i only).
+- ``table_a1.csv``: the same, one row per cell, with the mean and sd of the final episode lengths.
+- ``episode_lengths.png``: the final episode length of every run, a box per routine at each
+  (i, j), log scale, the f^i teacher's length as a dashed line.
+
+Only finished trials count; a cell lists how many it has.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coopnav_advisor.experiments.paper import ROUTINE_LABELS, TABLE_A1
+from coopnav_advisor.experiments.report import _color, _routine_order
+from coopnav_advisor.experiments.sweep import TRIALS_CSV, SweepError, load_plan
+
+__all__ = ["lighthouse_report", "load_final_lengths", "wilson_interval", "NEAR_OPTIMAL"]
+
+#: "Near optimal" in Table A.1: a mean episode length at most 5% above the f^i teacher's.
+NEAR_OPTIMAL = 1.05
+
+
+@dataclass(frozen=True)
+class Cell:
+    routine: str
+    view_radius: int  # i
+    expert_view_radius: int  # j
+    world_radius: int
+    max_steps: int
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The 95% Wilson score interval of a binomial share (sensible at 0 and n, unlike the normal one)."""
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def load_final_lengths(out: str | Path) -> dict[Cell, list[float]]:
+    """Each finished Lighthouse trial's last evaluated mean episode length, grouped by cell. A
+    trial's radii and time limit are its params in the plan (fixed fields, grid point), else the
+    trainer's defaults."""
+    from coopnav_advisor.ppo.config import TrainConfig
+
+    defaults = TrainConfig(task="lighthouse").resolved()
+    params = {t.trial_id: t.params for t in load_plan(out)["trials"]}
+    path = Path(out) / TRIALS_CSV
+    if not path.is_file():
+        raise SweepError(f"{out} has no {TRIALS_CSV}; run the sweep first")
+    last: dict[str, tuple[int, Cell, float]] = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            if row["task"] != "lighthouse":
+                raise SweepError(f"{path}: trial {row['trial_id']} is a {row['task']!r} trial, not lighthouse")
+            p = params.get(row["trial_id"], {})
+            i = int(p.get("view_radius", defaults.view_radius))
+            j = p.get("expert_view_radius")
+            cell = Cell(row["routine"], i, i if j is None else int(j),
+                        int(p.get("world_radius", defaults.world_radius)), int(p.get("max_steps", defaults.max_steps)))
+            step = int(row["step"])
+            if row["trial_id"] not in last or step > last[row["trial_id"]][0]:
+                last[row["trial_id"]] = (step, cell, float(row["mean_episode_length"]))
+    cells: dict[Cell, list[float]] = defaultdict(list)
+    for _, cell, length in last.values():
+        cells[cell].append(length)
+    if not cells:
+        raise SweepError(f"{path} holds no finished trial yet")
+    return dict(cells)
+
+
+def _teacher_length(cell: Cell, cache: dict[tuple[int, int, int], float]) -> float:
+    from coopnav_advisor.grid.lighthouse import expert_mean_episode_length
+
+    key = (cell.world_radius, cell.view_radius, cell.max_steps)
+    if key not in cache:
+        cache[key] = expert_mean_episode_length(*key)
+    return cache[key]
+
+
+def cell_rows(cells: dict[Cell, list[float]]) -> list[dict[str, Any]]:
+    """One row per cell: runs, runs within 5% of the f^i teacher, the share and its interval."""
+    cache: dict[tuple[int, int, int], float] = {}
+    rows = []
+    for cell in sorted(cells, key=lambda c: (c.world_radius, c.view_radius, c.expert_view_radius,
+                                             _routine_order(c.routine))):
+        lengths = np.asarray(cells[cell])
+        teacher = _teacher_length(cell, cache)
+        near = int((lengths <= NEAR_OPTIMAL * teacher).sum())
+        low, high = wilson_interval(near, len(lengths))
+        paper = TABLE_A1.get(cell.routine, {}).get(cell.view_radius) if cell.view_radius == cell.expert_view_radius else None
+        rows.append({"routine": cell.routine, "i": cell.view_radius, "j": cell.expert_view_radius,
+                     "world_radius": cell.world_radius, "runs": len(lengths), "near_optimal": near,
+                     "share": near / len(lengths), "share_low": low, "share_high": high,
+                     "paper_share": "" if paper is None else paper, "teacher_length": teacher,
+                     "length_mean": float(lengths.mean()),
+                     "length_sd": float(lengths.std(ddof=1)) if len(lengths) > 1 else 0.0})
+    return rows
+
+
+def table_markdown(rows: list[dict[str, Any]]) -> str:
+    columns = list(dict.fromkeys((r["i"], r["j"]) for r in rows))
+    routines = sorted({r["routine"] for r in rows}, key=_routine_order)
+    by_key = {(r["routine"], r["i"], r["j"]): r for r in rows}
+    header = ["routine"] + [f"i={i}" + ("" if i == j else f", j={j}") for i, j in columns]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for routine in routines:
+        parts = [f"{ROUTINE_LABELS.get(routine, routine)} (`{routine}`)"]
+        for i, j in columns:
+            r = by_key.get((routine, i, j))
+            if r is None:
+                parts.append("")
+                continue
+            text = (f"{r['share']:.2f} ({r['near_optimal']}/{r['runs']}, "
+                    f"[{r['share_low']:.2f}, {r['share_high']:.2f}])")
+            if r["paper_share"] != "":
+                text += f"; paper {r['paper_share']:g}"
+            parts.append(text)
+        lines.append("| " + " | ".join(parts) + " |")
+    teachers = ", ".join(f"i={i}: {next(r['teacher_length'] for r in rows if r['i'] == i):.1f}"
+                         for i in dict.fromkeys(i for i, _ in columns))
+    return "\n".join(lines) + f"\n\nf^i teacher's mean episode length: {teachers}.\n"
+
+
+def plot_episode_lengths(cells: dict[Cell, list[float]], rows: list[dict[str, Any]], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    columns = list(dict.fromkeys((r["i"], r["j"]) for r in rows))
+    routines = sorted({r["routine"] for r in rows}, key=_routine_order)
+    width = 0.8 / len(routines)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.1 * len(columns) * len(routines) ** 0.5 + 2), 4.2))
+    for k, routine in enumerate(routines):
+        positions, data = [], []
+        for x, (i, j) in enumerate(columns):
+            match = [lengths for cell, lengths in cells.items()
+                     if (cell.routine, cell.view_radius, cell.expert_view_radius) == (routine, i, j)]
+            if match:
+                positions.append(x - 0.4 + width * (k + 0.5))
+                data.append(match[0])
+        if not data:
+            continue
+        box = ax.boxplot(data, positions=positions, widths=width * 0.85, patch_artist=True, showfliers=True,
+                         flierprops={"markersize": 3})
+        for patch in box["boxes"]:
+            patch.set_facecolor(_color(routine))
+            patch.set_alpha(0.55)
+        ax.plot([], [], color=_color(routine), lw=6, alpha=0.55, label=ROUTINE_LABELS.get(routine, routine))
+    for x, (i, j) in enumerate(columns):
+        teacher = next(r["teacher_length"] for r in rows if (r["i"], r["j"]) == (i, j))
+        ax.hlines(teacher, x - 0.45, x + 0.45, colors="black", linestyles="dashed", lw=1)
+    ax.plot([], [], color="black", ls="--", lw=1, label="f^i teacher")
+    ax.set_xticks(range(len(columns)), [f"i={i}" + ("" if i == j else f"\nj={j}") for i, j in columns])
+    ax.set_yscale("log")
+    ax.set_ylabel("final mean episode length (lower is better)")
+    ax.set_title("2D-Lighthouse: final episode length of every run")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def lighthouse_report(out: str | Path, report_dir: str | Path | None = None) -> list[Path]:
+    """Write table_a1.md, table_a1.csv and episode_lengths.png for the Lighthouse sweep in ``out``."""
+    plan = load_plan(out)
+    cells = load_final_lengths(out)
+    rows = cell_rows(cells)
+    dest = Path(report_dir) if report_dir is not None else Path(out)
+    dest.mkdir(parents=True, exist_ok=True)
+    note = ("\n\nA cell: the share of the routine's finished runs whose final mean episode length (200 "
+            f"validation episodes) is at most {NEAR_OPTIMAL:g} x the f^i teacher's, with (near optimal / runs) "
+            "and a 95% Wilson interval; paper: appendix Table A.1 (25 runs per cell, 300k steps, j = i).\n")
+    (dest / "table_a1.md").write_text(f"# {plan['name']}\n\n" + table_markdown(rows) + note)
+    with open(dest / "table_a1.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    return [dest / "table_a1.md", dest / "table_a1.csv",
+            plot_episode_lengths(cells, rows, dest / "episode_lengths.png")]
