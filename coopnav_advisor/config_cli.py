@@ -15,7 +15,8 @@ Rules, the same for every field:
   positional argument instead. A field without a default is required.
 - The type comes from the annotation: ``int``, ``float`` (``inf`` parses; write ``--flag=-inf`` for minus infinity),
   ``str``, ``bool`` (``--flag true|false``, also 1/0 and yes/no), ``Optional[X]`` (``none``
-  gives None), ``Literal[...]`` (its values become the choices).
+  gives None), ``Literal[...]`` (its values become the choices), ``list[X]`` (one or more
+  values: ``--seeds 0 1 2``).
 - Help comes from, in order: ``metadata["help"]``, a string literal right below the field (an
   attribute docstring), a trailing ``# comment`` on the field's line, or a ``name: text`` line
   of the class docstring. The default is appended (unless the help already speaks of it).
@@ -130,6 +131,9 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, exclu
         optional = typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in args
         base = next((a for a in args if a is not type(None)), hint) if optional else hint
         kwargs: dict[str, Any] = {}
+        if typing.get_origin(base) is list and typing.get_args(base):  # list[X]: one or more values
+            kwargs["nargs"] = "+"
+            base = typing.get_args(base)[0]
         if typing.get_origin(base) is typing.Literal:
             kwargs["choices"] = list(typing.get_args(base))
             base = type(kwargs["choices"][0])

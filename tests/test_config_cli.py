@@ -96,6 +96,22 @@ def test_choices_and_exclude():
         parser.parse_args(["--method", "advisor"])
 
 
+def test_a_list_field_takes_one_or_more_values(capsys):
+    @dataclass
+    class Many:
+        dirs: list[str] = field(metadata={"positional": True})
+        seeds: list[int] = field(default_factory=lambda: [0])
+
+    parser = config_cli.build_parser(Many)
+    assert config_cli.from_args(Many, parser.parse_args(["a", "b"])) == Many(dirs=["a", "b"])
+    assert config_cli.from_args(Many, parser.parse_args(["a", "--seeds", "3", "4"])).seeds == [3, 4]
+    with pytest.raises(SystemExit):
+        parser.parse_args(["a", "--seeds", "x"])
+    assert "--seeds: invalid int value: 'x'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser.parse_args([])
+
+
 def test_unparseable_field_type_is_a_clear_error():
     @dataclass
     class Bad:

@@ -13,7 +13,7 @@ from coopnav_advisor.experiments import cli
 from coopnav_advisor.experiments.paper import TABLE_A5
 from coopnav_advisor.experiments.report import load_groups, report
 from coopnav_advisor.experiments.spec import Trial
-from coopnav_advisor.experiments.sweep import run_sweep
+from coopnav_advisor.experiments.sweep import SweepError, run_sweep
 from sweep_helpers import InProcess, read_trials_csv, write_coopnav_spec
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -140,3 +140,30 @@ def test_a_tiny_coopnav_grid_sweep_and_its_report(tmp_path):
     assert f"| 2 / 2 | {np.mean(finals):.1f} ± {np.std(finals, ddof=1):.1f} (n=2) | n/a |" in line
     assert line.endswith("| -403.5 | - | - |")
     assert (out / "fig_a6.png").read_bytes()[:8] == PNG
+
+
+def test_several_sweeps_make_one_table(tmp_path, capsys):
+    rng = np.random.default_rng(2)
+    pd = {("poisoned_doors", r): rng.uniform(-0.7, 1.0, 10).round(3) for r in ("advisor", "bc")}
+    lc = {("lc", r): rng.uniform(0.0, 0.4, 10).round(3) for r in ("advisor", "bc")}
+    _synthetic_sweep(tmp_path / "pd", pd)
+    _synthetic_sweep(tmp_path / "lc", lc)
+    dest = tmp_path / "table_a5"
+    assert cli.main(["report", str(tmp_path / "pd"), str(tmp_path / "lc"), "--report-dir", str(dest),
+                     "--reps", "20"]) == 0
+    table = (dest / "table.md").read_text().splitlines()
+    assert table[0] == "# synthetic + synthetic"
+    assert table[2] == "| routine | PD (ours) | paper | LC (ours) | paper |"
+    adv = next(l for l in table if l.startswith("| ADV (`advisor`)")).split(" | ")
+    assert adv[1].strip("* ").startswith(f"{brute_expected_max(pd['poisoned_doors', 'advisor'], 10):.2f}")
+    assert adv[3].strip("* ").startswith(f"{brute_expected_max(lc['lc', 'advisor'], 10):.2f}")
+    assert (dest / "expected_max_vs_steps.png").read_bytes()[:8] == PNG
+    # the same routine on the same task in two sweeps is ambiguous; several sweeps need a destination
+    _synthetic_sweep(tmp_path / "pd2", pd)
+    with pytest.raises(SweepError, match="on poisoned_doors is in both"):
+        report([tmp_path / "pd", tmp_path / "pd2"], report_dir=dest)
+    with pytest.raises(SweepError, match="needs --report-dir"):
+        report([tmp_path / "pd", tmp_path / "lc"])
+    with pytest.raises(SystemExit):
+        cli.main(["report", str(tmp_path / "pd"), str(tmp_path / "lc")])
+    assert "needs --report-dir" in capsys.readouterr().err

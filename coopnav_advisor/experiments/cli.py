@@ -2,7 +2,7 @@
 
     advisor-sweep run SPEC --out DIR [--jobs N] [--threads T] [--population K] [--ray [ADDRESS]]
     advisor-sweep status DIR [--watch SECONDS]
-    advisor-sweep report DIR [--report-dir OUT]
+    advisor-sweep report DIR [DIR ...] [--report-dir OUT]
 
 Every flag is a field of the dataclasses below (``coopnav_advisor.config_cli``).
 """
@@ -48,7 +48,8 @@ class ReportOptions:
     """Write the sweep's reports: table.md, expected_max_vs_steps.png, expected_max_vs_budget.png and
     aggregates.md from trials.csv; for a CoopNav sweep, Fig. A.6's panels, fig_a6.png, table.md and table.csv."""
 
-    out: str = field(metadata={"positional": True, "help": "the sweep's output directory"})
+    out: list[str] = field(metadata={"positional": True, "help": "the sweep's output directory; several grid-task "
+                                     "sweeps (with --report-dir) make one report over all their tasks"})
     report_dir: Optional[str] = None  # write the reports here (default: the sweep's directory)
     m: int = 10  # hyperparameter draws a user can afford: the table's and curves' expected max of m
     reps: int = 500  # bootstrap resamples for the bands

@@ -19,6 +19,10 @@ CoopNav sweeps (a grid over methods, visibilities and seeds) get Fig. A.6's repo
 ``fig_a6.png``, ``table.md`` and ``table.csv`` of the final return and the return at 0.2M
 steps with the seeds of each cell and the unfinished runs, ADVISOR's alphas compared).
 
+Several sweeps of grid tasks (say one per task, as Table A.5 is run) are reported together with
+``advisor-sweep report DIR1 DIR2 ... --report-dir OUT``: one table with a column per task, and
+the plots and aggregates over all of them.
+
 2D-Lighthouse sweeps (every trial a Lighthouse one) get Table A.1's report instead:
 ``lighthouse_report`` (the share of runs within 5% of the f^i teacher per routine and view
 radius, and a box plot of every run's final episode length).
@@ -33,7 +37,7 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -260,10 +264,18 @@ def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> 
     return "\n".join(lines) + "\n"
 
 
-def report(out: str | Path, m: int = 10, reps: int = 500, seed: int = 0, report_dir: str | Path | None = None,
-           teacher_episodes: int = 1000) -> list[Path]:
+def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500, seed: int = 0,
+           report_dir: str | Path | None = None, teacher_episodes: int = 1000) -> list[Path]:
     """Write the reports of the sweep in ``out`` into ``report_dir`` (default ``out``; see the
-    module docstring); return their paths. ``teacher_episodes``: CoopNav's teacher evaluations."""
+    module docstring); return their paths. ``teacher_episodes``: CoopNav's teacher evaluations.
+
+    Several grid-task sweeps (``out`` a list of directories, e.g. one sweep per task) make one
+    report over all their tasks, in ``report_dir``: one Table A.5 with a column per task."""
+    if not isinstance(out, (str, Path)):
+        outs = [Path(o) for o in out]
+        if len(outs) > 1:
+            return _merged_report(outs, m, reps, seed, report_dir)
+        out = outs[0]
     out = Path(out)
     if load_plan(out).get("trainer") == "coopnav":
         from coopnav_advisor.experiments.coopnav_sweep_report import coopnav_report
@@ -274,16 +286,38 @@ def report(out: str | Path, m: int = 10, reps: int = 500, seed: int = 0, report_
 
         return lighthouse_report(out, report_dir)
     plan, groups = load_groups(out)
-    out = Path(report_dir) if report_dir is not None else out
-    out.mkdir(parents=True, exist_ok=True)
+    return _write_grid_reports(plan["name"], groups, Path(report_dir) if report_dir is not None else out, m, reps, seed)
+
+
+def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: str | Path | None) -> list[Path]:
+    if report_dir is None:
+        raise SweepError("a report over several sweeps needs --report-dir (where to write it)")
+    names, groups, seen = [], [], {}
+    for out in outs:
+        plan = load_plan(out)
+        if plan.get("trainer") == "coopnav" or {t.task for t in plan["trials"]} == {"lighthouse"}:
+            raise SweepError(f"{out}: only random-search grid-task sweeps can be reported together "
+                             "(CoopNav and Lighthouse sweeps have their own reports)")
+        names.append(plan["name"])
+        for group in load_groups(out)[1]:
+            key = (group.column, group.routine)
+            if key in seen:
+                raise SweepError(f"{group.routine} on {group.column} is in both {seen[key]} and {out}")
+            seen[key] = out
+            groups.append(group)
+    return _write_grid_reports(" + ".join(names), groups, Path(report_dir), m, reps, seed)
+
+
+def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps: int, seed: int) -> list[Path]:
+    dest.mkdir(parents=True, exist_ok=True)
     table = table_markdown(groups, m)
     note = (f"\n\nA cell: expected max over m = {m} random hyperparameter draws of the final validation reward, "
             "estimated from all n draws (an unbiased U-statistic); paper: appendix Table A.5 (about 300k steps "
             "on PoisonedDoors, 1M on MiniGrid). Bold: the best of the column.\n")
-    (out / "table.md").write_text(f"# {plan['name']}\n\n" + table + note)
-    written = [out / "table.md",
-               plot_expected_max_vs_steps(groups, out / "expected_max_vs_steps.png", m, reps, seed),
-               plot_expected_max_vs_budget(groups, out / "expected_max_vs_budget.png", reps, seed)]
-    (out / "aggregates.md").write_text(f"# {plan['name']}: aggregates across tasks\n\n"
-                                       + aggregates_markdown(groups, reps, seed))
-    return written + [out / "aggregates.md"]
+    (dest / "table.md").write_text(f"# {name}\n\n" + table + note)
+    written = [dest / "table.md",
+               plot_expected_max_vs_steps(groups, dest / "expected_max_vs_steps.png", m, reps, seed),
+               plot_expected_max_vs_budget(groups, dest / "expected_max_vs_budget.png", reps, seed)]
+    (dest / "aggregates.md").write_text(f"# {name}: aggregates across tasks\n\n"
+                                        + aggregates_markdown(groups, reps, seed))
+    return written + [dest / "aggregates.md"]
