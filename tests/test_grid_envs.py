@@ -206,14 +206,48 @@ def test_lh_expert_on_hand_made_tuples():
 
 
 def test_lh_expert_episode_lengths():
-    # j = 1, R = 15 by hand: goal (-,-) 30 steps; (-,+) 29 + 29 = 58; (+,+) 57 + 31 = 88;
-    # (+,-) 86 + 30 = 116 -> mean 73.
-    assert lh.expert_mean_episode_length(15, 1) == 73.0
-    assert lh.expert_mean_episode_length(15, 15) == 30.0  # sees all corners: straight to the goal
-    lengths = [lh.expert_mean_episode_length(15, j) for j in (1, 5, 9, 13, 15)]
-    assert lengths == sorted(lengths, reverse=True)
-    for R in (2, 5):
-        assert lh.expert_mean_episode_length(R, R) == 2 * R
+    # the wall follower, j = 1, R = 15 by hand: goal (-,-) 30 steps; (-,+) 29 + 29 = 58;
+    # (+,+) 57 + 31 = 88; (+,-) 86 + 30 = 116 -> mean 73.
+    assert lh.expert_mean_episode_length(15, 1, teacher="wall_follower") == 73.0
+    for teacher in lh.TEACHERS:
+        assert lh.expert_mean_episode_length(15, 15, teacher=teacher) == 30.0  # sees all corners
+        lengths = [lh.expert_mean_episode_length(15, j, teacher=teacher) for j in (1, 5, 9, 13, 15)]
+        assert lengths == sorted(lengths, reverse=True)
+        for R in (2, 5):
+            assert lh.expert_mean_episode_length(R, R, teacher=teacher) == 2 * R
+
+
+def test_lh_released_teacher_is_optimal():
+    # The released code's optimum (8 j + 20 (R - j)) / 4: 72 at j = 1, 48 at j = 9 for R = 15. The
+    # released teacher attains it at every radius; the wall follower only at j = R.
+    assert lh.optimal_mean_episode_length(15, 1) == 72.0 and lh.optimal_mean_episode_length(15, 9) == 48.0
+    for R in (3, 8, 15):
+        for j in range(1, R + 2):
+            assert lh.expert_mean_episode_length(R, j) == lh.optimal_mean_episode_length(R, j), (R, j)
+    assert lh.expert_mean_episode_length(15, 9, teacher="wall_follower") == 57.0
+
+
+def test_lh_released_teacher_on_hand_made_tuples():
+    E, G, W, X, N = lh.EMPTY, lh.GOAL, lh.WRONG_CORNER, lh.WALL, lh.NO_ACTION
+    cases = [  # corners (-,-), (-,+), (+,-), (+,+); border; last action
+        ([E, E, E, E, N, N], 1),  # nothing yet: +y
+        ([E, E, E, E, N, 1], 1),  # keep going
+        ([E, X, E, X, N, 1], 2),  # a wall came into view on the +y side while moving +y: turn to -x
+        ([E, G, E, E, N, 1], 1),  # goal at (-, +): push to y = R first ...
+        ([E, G, E, E, 1, 1], 2),  # ... then -x
+        ([E, E, E, G, N, 1], 0),  # goal at (+, +): +x first
+        ([E, W, E, E, 1, 1], 3),  # only (-, +) is wrong: leave it along -y
+        ([E, W, E, W, 1, 3], 3),  # (-, +) and (+, +) wrong: -y
+        ([W, W, E, E, 3, 3], 0),  # (-, -) and (-, +) wrong: +x
+        ([W, W, W, E, 0, 0], 0),  # three wrong, the goal not in view yet: no rule fires, keep the last action
+    ]
+    tuples = np.array([c[0] for c in cases])
+    assert lh.released_expert_action(tuples).tolist() == [c[1] for c in cases]
+    assert lh.teacher_action(tuples, "wall_follower").tolist() == lh.expert_action(tuples).tolist()
+    with pytest.raises(ValueError, match="teacher must be one of released, wall_follower"):
+        lh.teacher_action(tuples, "oracle")
+    with pytest.raises(ValueError, match="teacher must be one of"):
+        lh.BatchedLighthouse(2, teacher="oracle")
 
 
 def test_lh_teacher_uses_its_own_view():

@@ -14,7 +14,7 @@ from coopnav_advisor.experiments.paper import TABLE_A1
 from coopnav_advisor.experiments.report import report
 from coopnav_advisor.experiments.spec import Trial
 from coopnav_advisor.experiments.sweep import run_sweep
-from coopnav_advisor.grid.lighthouse import expert_mean_episode_length
+from coopnav_advisor.grid.lighthouse import optimal_mean_episode_length
 from sweep_helpers import InProcess
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -50,12 +50,13 @@ def test_wilson_interval():
         wilson_interval(0, 0)
 
 
-def test_table_a1_counts_runs_within_five_percent_of_the_fi_teacher(tmp_path):
-    t1, t15 = expert_mean_episode_length(15, 1), expert_mean_episode_length(15, 15)
-    assert t15 == 30.0  # straight to the goal
-    lengths = {("advisor", 1): [t1, 1.04 * t1, 1.06 * t1, 3 * t1],  # 2 of 4 within 5%
-               ("bc", 1): [1.2 * t1] * 3,                            # none
-               ("advisor", 15): [30.0, 31.4, 31.6],                   # 31.5 is the bound: 2 of 3
+def test_table_a1_counts_runs_near_the_released_optimum(tmp_path):
+    o1, o15 = optimal_mean_episode_length(15, 1), optimal_mean_episode_length(15, 15)
+    assert (o1, o15) == (72.0, 30.0)
+    # near optimal: below 1.1 x the optimum (the released test); within 5%: below 1.05 x
+    lengths = {("advisor", 1): [o1, 1.04 * o1, 1.06 * o1, 1.12 * o1],  # near 3 of 4, within 5% 2 of 4
+               ("bc", 1): [1.2 * o1] * 3,                               # neither
+               ("advisor", 15): [30.0, 32.9, 33.1],                      # 33 is the bound: near 2 of 3
                ("dagger", 15): [30.0, 30.0]}
     out = tmp_path / "sweep"
     _synthetic_lighthouse_sweep(out, lengths)
@@ -64,18 +65,21 @@ def test_table_a1_counts_runs_within_five_percent_of_the_fi_teacher(tmp_path):
     assert (out / "episode_lengths.png").read_bytes()[:8] == PNG
     with open(out / "table_a1.csv", newline="") as f:
         rows = {(r["routine"], int(r["i"])): r for r in csv.DictReader(f)}
-    expected = {("advisor", 1): (2, 4), ("bc", 1): (0, 3), ("advisor", 15): (2, 3), ("dagger", 15): (2, 2)}
-    for key, (near, runs) in expected.items():
+    expected = {("advisor", 1): (3, 2, 4), ("bc", 1): (0, 0, 3), ("advisor", 15): (2, 1, 3), ("dagger", 15): (2, 2, 2)}
+    for key, (near, within, runs) in expected.items():
         row = rows[key]
-        assert (int(row["near_optimal"]), int(row["runs"])) == (near, runs)
-        assert float(row["share_low"]) <= near / runs <= float(row["share_high"])
+        assert (int(row["near_optimal"]), int(row["within_5pct"]), int(row["runs"])) == (near, within, runs)
+        assert float(row["near_optimal_low"]) <= near / runs <= float(row["near_optimal_high"])
         assert float(row["paper_share"]) == TABLE_A1[key[0]][key[1]]
-    assert float(rows[("advisor", 1)]["teacher_length"]) == pytest.approx(t1)
+        assert float(row["optimal_length"]) == optimal_mean_episode_length(15, key[1])
     table = (out / "table_a1.md").read_text()
-    assert "| routine | i=1 | i=15 |" in table
-    line = next(l for l in table.splitlines() if l.startswith("| ADV (`advisor`)"))
-    assert "0.50 (2/4," in line and "0.67 (2/3," in line and "paper 1" in line
-    line = next(l for l in table.splitlines() if l.startswith("| BC (`bc`)"))
+    near_part, within_part = table.split("## Within 5%")
+    assert "| routine | i=1 | i=15 |" in near_part and "| routine | i=1 | i=15 |" in within_part
+    line = next(l for l in near_part.splitlines() if l.startswith("| ADV (`advisor`)"))
+    assert "0.75 (3/4," in line and "0.67 (2/3," in line and "paper 1" in line
+    line = next(l for l in within_part.splitlines() if l.startswith("| ADV (`advisor`)"))
+    assert "0.50 (2/4," in line and "0.33 (1/3," in line
+    line = next(l for l in near_part.splitlines() if l.startswith("| BC (`bc`)"))
     assert "0.00 (0/3," in line and line.endswith("|  |")  # BC has no i=15 cell
 
 
@@ -125,5 +129,5 @@ def test_a_tiny_lighthouse_sweep_reports_table_a1(tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert {(r["routine"], r["i"], r["j"], r["runs"]) for r in rows} == {
         (m, i, i, "1") for m in ("advisor", "bc") for i in ("1", "3")}
-    for r in rows:  # the teacher is measured under the sweep's own time limit
-        assert float(r["teacher_length"]) == expert_mean_episode_length(15, int(r["i"]), 40)
+    for r in rows:
+        assert float(r["optimal_length"]) == optimal_mean_episode_length(15, int(r["i"]))

@@ -1,17 +1,20 @@
 """The report of a 2D-Lighthouse sweep: appendix Table A.1 and a Fig. A.3-style box plot.
 
-Table A.1 asks how often a routine trained for 300k steps ends *near optimal*: within 5% of the
-mean episode length of the f^i teacher, the rule-based expert at the student's own view radius
-i (``grid.lighthouse.expert_mean_episode_length``, exact over the four goal corners). With no
-imitation gap (j = i) that teacher is also the student's supervisor. Written by
-``advisor-sweep report DIR`` for a sweep whose every trial is a Lighthouse one:
+Table A.1 asks how often a routine trained for 300k steps ends *near optimal*. The optimum is the
+released code's optimal mean episode length of an f^i agent,
+``grid.lighthouse.optimal_mean_episode_length`` (which the released teacher attains exactly).
+"Near" is the released code's test, not the appendix's wording: a run is near optimal when its
+tested mean episode length is below 1.1 x the optimum (the appendix says "within 5%"; the share
+within 5% is reported too). Written by ``advisor-sweep report DIR`` for a sweep whose every trial
+is a Lighthouse one:
 
 - ``table_a1.md``: one row per routine, one column per (i, j); a cell is the share of the
-  routine's runs within 5%, with its run count and a 95% Wilson interval, the paper's share beside
-  it where Table A.1 has one (j = i only).
-- ``table_a1.csv``: the same, one row per cell, with the mean and sd of the final episode lengths.
+  routine's runs near optimal, with its run count and a 95% Wilson interval, and the paper's share
+  beside it where Table A.1 has one (j = i only); then the same table for "within 5%".
+- ``table_a1.csv``: one row per cell: both shares, their intervals, the optimum, and the mean and
+  sd of the final episode lengths.
 - ``episode_lengths.png``: the final episode length of every run, a box per routine at each
-  (i, j), log scale, the f^i teacher's length as a dashed line.
+  (i, j), log scale, the optimum as a dashed line.
 
 Only finished trials count; a cell lists how many it has.
 """
@@ -31,10 +34,12 @@ from coopnav_advisor.experiments.paper import ROUTINE_LABELS, TABLE_A1
 from coopnav_advisor.experiments.report import _color, _routine_order
 from coopnav_advisor.experiments.sweep import TRIALS_CSV, SweepError, load_plan
 
-__all__ = ["lighthouse_report", "load_final_lengths", "wilson_interval", "NEAR_OPTIMAL"]
+__all__ = ["lighthouse_report", "load_final_lengths", "cell_rows", "wilson_interval", "NEAR_OPTIMAL", "WITHIN_5_PERCENT"]
 
-#: "Near optimal" in Table A.1: a mean episode length at most 5% above the f^i teacher's.
-NEAR_OPTIMAL = 1.05
+#: The released code's "reached near optimal": a tested mean episode length below this times the optimum.
+NEAR_OPTIMAL = 1.1
+#: The appendix's wording of the same test ("within 5% of optimal").
+WITHIN_5_PERCENT = 1.05
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,6 @@ class Cell:
     view_radius: int  # i
     expert_view_radius: int  # j
     world_radius: int
-    max_steps: int
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -75,8 +79,7 @@ def load_final_lengths(out: str | Path) -> dict[Cell, list[float]]:
             p = params.get(row["trial_id"], {})
             i = int(p.get("view_radius", defaults.view_radius))
             j = p.get("expert_view_radius")
-            cell = Cell(row["routine"], i, i if j is None else int(j),
-                        int(p.get("world_radius", defaults.world_radius)), int(p.get("max_steps", defaults.max_steps)))
+            cell = Cell(row["routine"], i, i if j is None else int(j), int(p.get("world_radius", defaults.world_radius)))
             step = int(row["step"])
             if row["trial_id"] not in last or step > last[row["trial_id"]][0]:
                 last[row["trial_id"]] = (step, cell, float(row["mean_episode_length"]))
@@ -88,36 +91,30 @@ def load_final_lengths(out: str | Path) -> dict[Cell, list[float]]:
     return dict(cells)
 
 
-def _teacher_length(cell: Cell, cache: dict[tuple[int, int, int], float]) -> float:
-    from coopnav_advisor.grid.lighthouse import expert_mean_episode_length
-
-    key = (cell.world_radius, cell.view_radius, cell.max_steps)
-    if key not in cache:
-        cache[key] = expert_mean_episode_length(*key)
-    return cache[key]
-
-
 def cell_rows(cells: dict[Cell, list[float]]) -> list[dict[str, Any]]:
-    """One row per cell: runs, runs within 5% of the f^i teacher, the share and its interval."""
-    cache: dict[tuple[int, int, int], float] = {}
+    """One row per cell: runs, runs near optimal (and within 5%), the shares and their intervals."""
+    from coopnav_advisor.grid.lighthouse import optimal_mean_episode_length
+
     rows = []
     for cell in sorted(cells, key=lambda c: (c.world_radius, c.view_radius, c.expert_view_radius,
                                              _routine_order(c.routine))):
         lengths = np.asarray(cells[cell])
-        teacher = _teacher_length(cell, cache)
-        near = int((lengths <= NEAR_OPTIMAL * teacher).sum())
-        low, high = wilson_interval(near, len(lengths))
+        optimum = optimal_mean_episode_length(cell.world_radius, cell.view_radius)
         paper = TABLE_A1.get(cell.routine, {}).get(cell.view_radius) if cell.view_radius == cell.expert_view_radius else None
-        rows.append({"routine": cell.routine, "i": cell.view_radius, "j": cell.expert_view_radius,
-                     "world_radius": cell.world_radius, "runs": len(lengths), "near_optimal": near,
-                     "share": near / len(lengths), "share_low": low, "share_high": high,
-                     "paper_share": "" if paper is None else paper, "teacher_length": teacher,
-                     "length_mean": float(lengths.mean()),
-                     "length_sd": float(lengths.std(ddof=1)) if len(lengths) > 1 else 0.0})
+        row = {"routine": cell.routine, "i": cell.view_radius, "j": cell.expert_view_radius,
+               "world_radius": cell.world_radius, "runs": len(lengths), "optimal_length": optimum}
+        for key, factor in (("near_optimal", NEAR_OPTIMAL), ("within_5pct", WITHIN_5_PERCENT)):
+            count = int((lengths < factor * optimum).sum())
+            low, high = wilson_interval(count, len(lengths))
+            row.update({key: count, f"{key}_share": count / len(lengths), f"{key}_low": low, f"{key}_high": high})
+        row.update({"paper_share": "" if paper is None else paper, "length_mean": float(lengths.mean()),
+                    "length_sd": float(lengths.std(ddof=1)) if len(lengths) > 1 else 0.0})
+        rows.append(row)
     return rows
 
 
-def table_markdown(rows: list[dict[str, Any]]) -> str:
+def table_markdown(rows: list[dict[str, Any]], key: str = "near_optimal") -> str:
+    """Routines x (i, j): the share of runs passing test ``key`` ("near_optimal" or "within_5pct")."""
     columns = list(dict.fromkeys((r["i"], r["j"]) for r in rows))
     routines = sorted({r["routine"] for r in rows}, key=_routine_order)
     by_key = {(r["routine"], r["i"], r["j"]): r for r in rows}
@@ -130,15 +127,13 @@ def table_markdown(rows: list[dict[str, Any]]) -> str:
             if r is None:
                 parts.append("")
                 continue
-            text = (f"{r['share']:.2f} ({r['near_optimal']}/{r['runs']}, "
-                    f"[{r['share_low']:.2f}, {r['share_high']:.2f}])")
+            text = (f"{r[key + '_share']:.2f} ({r[key]}/{r['runs']}, "
+                    f"[{r[key + '_low']:.2f}, {r[key + '_high']:.2f}])")
             if r["paper_share"] != "":
                 text += f"; paper {r['paper_share']:g}"
             parts.append(text)
         lines.append("| " + " | ".join(parts) + " |")
-    teachers = ", ".join(f"i={i}: {next(r['teacher_length'] for r in rows if r['i'] == i):.1f}"
-                         for i in dict.fromkeys(i for i, _ in columns))
-    return "\n".join(lines) + f"\n\nf^i teacher's mean episode length: {teachers}.\n"
+    return "\n".join(lines) + "\n"
 
 
 def plot_episode_lengths(cells: dict[Cell, list[float]], rows: list[dict[str, Any]], path: Path) -> Path:
@@ -168,9 +163,9 @@ def plot_episode_lengths(cells: dict[Cell, list[float]], rows: list[dict[str, An
             patch.set_alpha(0.55)
         ax.plot([], [], color=_color(routine), lw=6, alpha=0.55, label=ROUTINE_LABELS.get(routine, routine))
     for x, (i, j) in enumerate(columns):
-        teacher = next(r["teacher_length"] for r in rows if (r["i"], r["j"]) == (i, j))
-        ax.hlines(teacher, x - 0.45, x + 0.45, colors="black", linestyles="dashed", lw=1)
-    ax.plot([], [], color="black", ls="--", lw=1, label="f^i teacher")
+        optimum = next(r["optimal_length"] for r in rows if (r["i"], r["j"]) == (i, j))
+        ax.hlines(optimum, x - 0.45, x + 0.45, colors="black", linestyles="dashed", lw=1)
+    ax.plot([], [], color="black", ls="--", lw=1, label="optimal (the released teacher)")
     ax.set_xticks(range(len(columns)), [f"i={i}" + ("" if i == j else f"\nj={j}") for i, j in columns])
     ax.set_yscale("log")
     ax.set_ylabel("final mean episode length (lower is better)")
@@ -190,10 +185,15 @@ def lighthouse_report(out: str | Path, report_dir: str | Path | None = None) -> 
     rows = cell_rows(cells)
     dest = Path(report_dir) if report_dir is not None else Path(out)
     dest.mkdir(parents=True, exist_ok=True)
-    note = ("\n\nA cell: the share of the routine's finished runs whose final mean episode length (200 "
-            f"validation episodes) is at most {NEAR_OPTIMAL:g} x the f^i teacher's, with (near optimal / runs) "
-            "and a 95% Wilson interval; paper: appendix Table A.1 (25 runs per cell, 300k steps, j = i).\n")
-    (dest / "table_a1.md").write_text(f"# {plan['name']}\n\n" + table_markdown(rows) + note)
+    optima = ", ".join(f"i={i}: {length:g}" for i, length in dict.fromkeys((r["i"], r["optimal_length"]) for r in rows))
+    text = (f"# {plan['name']}\n\n## Near optimal (the released code's test: below {NEAR_OPTIMAL:g} x the optimum)\n\n"
+            + table_markdown(rows, "near_optimal")
+            + f"\n## Within 5% of the optimum (the appendix's wording: below {WITHIN_5_PERCENT:g} x)\n\n"
+            + table_markdown(rows, "within_5pct")
+            + f"\nA cell: the share of the routine's finished runs whose final mean episode length (its "
+              f"validation episodes) passes the test, (passing / runs) and a 95% Wilson interval; paper: appendix "
+              f"Table A.1 (25 runs per cell, 300k steps, j = i). Optimal mean episode length: {optima}.\n")
+    (dest / "table_a1.md").write_text(text)
     with open(dest / "table_a1.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")
         writer.writeheader()

@@ -30,24 +30,35 @@ linear map followed by a softmax can represent any policy of the tuple, i.e. any
 ``f^i``-restricted policy in the sense of the paper (its Proposition 1). The batched core returns
 the index of the hot feature (``obs_index``); the Gymnasium view returns the one-hot vector.
 
-Expert (``expert_action``): a rule-based ``f^j``-restricted teacher, a function of the tuple at
-view radius ``j = expert_view_radius`` (its own memory of seen corners):
+Teachers: rule-based ``f^j``-restricted policies, functions of the tuple at view radius
+``j = expert_view_radius`` (its own memory of seen corners). ``teacher`` picks one:
 
-1. goal seen: head for it, moving along x until standing on the goal's x-edge, then along y;
-2. otherwise move away from the seen wrong corners: target the next unseen corner after a seen
-   wrong one along the perimeter cycle (-,-) -> (-,+) -> (+,+) -> (+,-) -> (-,-), or corner
-   (-,-) if none is seen; reach it the same way, x first, which in effect walks to a wall and then
-   follows it from corner to corner.
+- ``"released"`` (default; ``released_expert_action``): the decision list of the paper's released
+  code, in this order: a seen goal is approached along one axis to an edge, then along the other
+  (which axis first depends on the corner); a single seen wrong corner, or two seen wrong corners
+  on one side, send the agent away along the axis that leaves them; an agent on an edge whose four
+  corner views are alike turns (a quarter turn, +x -> +y -> -x -> -y) when it has just pushed
+  into that edge or sees wrong corners, else keeps going; a move that has brought a wall into view
+  on its side turns the agent the same way; otherwise it keeps its last action (+y at the
+  start). It is optimal:
+  its exact mean episode length is the released code's optimum
+  ``optimal_mean_episode_length(R, j) = (8 j + 20 (R - j)) / 4`` for every ``j <= R``.
+- ``"wall_follower"`` (``expert_action``, this library's first teacher): a seen goal is
+  approached along x, then y; otherwise the agent targets the next unseen corner after a seen
+  wrong one along the perimeter cycle (-,-) -> (-,+) -> (+,+) -> (+,-), or (-,-) if none is seen,
+  the same way, which walks to a wall and follows it from corner to corner. Optimal only for
+  ``j >= R``; for smaller ``j`` it takes longer than the released teacher (73 against 72 steps
+  at j = 1, 57 against 48 at j = 9, for R = 15).
 
-For ``j >= R`` every corner is seen from the start and the teacher goes straight to the goal
-(``2R`` steps, optimal). For smaller ``j`` it is a wall-following explorer: a good ``f^j`` policy,
-not a proven optimum. Its exact mean episode length is ``expert_mean_episode_length(R, j)``.
+Either way ``expert_mean_episode_length(R, j, teacher=...)`` is its exact mean episode length
+over the four goal corners; for ``j >= R`` both go straight to the goal (``2R`` steps).
 
 Arguments
     world_radius        R >= 1 (default 15)
     view_radius         i >= 1, the agent's view (default 1)
     expert_view_radius  j >= 1, the teacher's view (default: equal to i, no imitation gap)
     max_steps           time limit >= 1 (default 1000)
+    teacher             "released" (default) or "wall_follower" (see above)
 
 Two views of one implementation: ``BatchedLighthouse`` steps ``num_envs`` episodes at once in
 numpy (used for training), ``LighthouseEnv`` is the Gymnasium ``Env`` over a batch of one.
@@ -80,8 +91,12 @@ __all__ = [
     "BatchedLighthouse",
     "LighthouseEnv",
     "expert_action",
+    "released_expert_action",
+    "teacher_action",
+    "TEACHERS",
     "obs_index",
     "expert_mean_episode_length",
+    "optimal_mean_episode_length",
     "OBS_SIZE",
     "NUM_ACTIONS",
 ]
@@ -119,6 +134,65 @@ def expert_action(tuples: np.ndarray) -> np.ndarray:
     return np.where(border == ax, ay, ax).astype(np.int64)
 
 
+def released_expert_action(tuples: np.ndarray) -> np.ndarray:
+    """The released code's teacher (see the module docstring) for observation tuples (..., 6)."""
+    t = np.asarray(tuples, dtype=np.int64)
+    # corners in CORNER_SIGNS order; named by the released code's picture of the grid (x down, y right)
+    tl, tr, bl, br, hit, last = (t[..., k] for k in range(6))
+    down, right, up, left = 0, 1, 2, 3  # +x, +y, -x, -y
+    wrong = {name: c == WRONG_CORNER for name, c in (("tl", tl), ("tr", tr), ("bl", bl), ("br", br))}
+
+    def only(*names: str) -> np.ndarray:  # exactly these corners (of the four) are seen wrong ones
+        yes = np.logical_and.reduce([wrong[n] for n in names])
+        return yes & ~np.logical_or.reduce([wrong[n] for n in wrong if n not in names])
+
+    def toward(first: int, then: int) -> np.ndarray:  # push toward edge ``first`` until on it, then ``then``
+        return np.where(hit != first, first, then)
+
+    same_view = (tl == tr) & (tr == bl) & (bl == br)
+    turn = np.array([right, up, left, down, right])[last]  # +x -> +y -> -x -> -y -> +x (none: +y)
+    rules = [  # (condition, action), first match wins
+        (tr == GOAL, toward(right, up)),
+        (br == GOAL, toward(down, right)),
+        (bl == GOAL, toward(left, down)),
+        (tl == GOAL, toward(up, left)),
+        (only("tr"), np.full_like(last, left)),
+        (only("br"), np.full_like(last, up)),
+        (only("bl"), np.full_like(last, right)),
+        (only("tl"), np.full_like(last, down)),
+        (only("tr", "br"), np.full_like(last, left)),
+        (only("br", "bl"), np.full_like(last, up)),
+        (only("bl", "tl"), np.full_like(last, right)),
+        (only("tl", "tr"), np.full_like(last, down)),
+        ((hit != NO_ACTION) & same_view, np.where((tr == WRONG_CORNER) | (last == hit), turn, last)),
+        ((last == right) & (tr == WALL), np.full_like(last, up)),
+        ((last == up) & (tl == WALL), np.full_like(last, left)),
+        ((last == left) & (bl == WALL), np.full_like(last, down)),
+        ((last == down) & (br == WALL), np.full_like(last, right)),
+        (last == NO_ACTION, np.full_like(last, right)),
+    ]
+    return np.select([c for c, _ in rules], [a for _, a in rules], default=last).astype(np.int64)
+
+
+#: The teachers a ``BatchedLighthouse`` can use (module docstring).
+TEACHERS = {"released": released_expert_action, "wall_follower": expert_action}
+
+
+def teacher_action(tuples: np.ndarray, teacher: str = "released") -> np.ndarray:
+    """The action of ``teacher`` (a name in ``TEACHERS``) for observation tuples (..., 6)."""
+    if teacher not in TEACHERS:
+        raise ValueError(f"teacher must be one of {', '.join(TEACHERS)}, got {teacher!r}")
+    return TEACHERS[teacher](tuples)
+
+
+def optimal_mean_episode_length(world_radius: int = 15, view_radius: int = 1) -> float:
+    """The released code's optimal mean episode length of an ``f^i`` agent (its early stop and
+    its "near optimal" test use it): ``(8 i + 10 tau) / 4`` with ``tau = 2 (R - i)``, for i <= R.
+    The released teacher attains it exactly."""
+    i = min(view_radius, world_radius)
+    return 0.25 * (8 * i + 10 * 2 * (world_radius - i))
+
+
 class BatchedLighthouse:
     """``num_envs`` 2D-Lighthouse episodes stepped together in numpy (no automatic reset).
 
@@ -137,7 +211,11 @@ class BatchedLighthouse:
         expert_view_radius: int | None = None,
         max_steps: int = 1000,
         seed: int | None = None,
+        teacher: str = "released",
     ) -> None:
+        if teacher not in TEACHERS:
+            raise ValueError(f"teacher must be one of {', '.join(TEACHERS)}, got {teacher!r}")
+        self.teacher = teacher
         self.num_envs = _check_int("num_envs", num_envs, 1)
         self.world_radius = _check_int("world_radius", world_radius, 1)
         self.view_radius = _check_int("view_radius", view_radius, 1)
@@ -220,8 +298,8 @@ class BatchedLighthouse:
     def expert_actions(self) -> np.ndarray:
         """The ``f^j`` teacher's action in every environment, (num_envs,) int64."""
         if self.expert_view_radius == self.view_radius:
-            return expert_action(self._student_tuples())
-        return expert_action(self.observation_tuples(self.expert_view_radius))
+            return teacher_action(self._student_tuples(), self.teacher)
+        return teacher_action(self.observation_tuples(self.expert_view_radius), self.teacher)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Apply ``actions`` (num_envs,) in 0..3; returns obs, rewards, terminated, truncated, info."""
@@ -246,10 +324,10 @@ class BatchedLighthouse:
 
 
 def expert_mean_episode_length(
-    world_radius: int = 15, expert_view_radius: int = 1, max_steps: int = 1000
+    world_radius: int = 15, expert_view_radius: int = 1, max_steps: int = 1000, teacher: str = "released"
 ) -> float:
     """Exact mean episode length of the (deterministic) teacher over the four goal corners."""
-    env = BatchedLighthouse(4, world_radius, expert_view_radius, expert_view_radius, max_steps)
+    env = BatchedLighthouse(4, world_radius, expert_view_radius, expert_view_radius, max_steps, teacher=teacher)
     env.reset(goals=np.arange(4))
     lengths = np.zeros(4, dtype=np.int64)
     alive = np.ones(4, dtype=bool)
@@ -273,10 +351,11 @@ class LighthouseEnv(gym.Env):
         expert_view_radius: int | None = None,
         max_steps: int = 1000,
         render_mode: str | None = None,
+        teacher: str = "released",
     ) -> None:
         if render_mode not in (None, "ansi"):
             raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
-        self.core = BatchedLighthouse(1, world_radius, view_radius, expert_view_radius, max_steps)
+        self.core = BatchedLighthouse(1, world_radius, view_radius, expert_view_radius, max_steps, teacher=teacher)
         self.observation_space = spaces.Box(0.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self.render_mode = render_mode

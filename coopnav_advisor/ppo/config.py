@@ -27,7 +27,7 @@ TASK_DEFAULTS: dict[str, dict[str, float]] = {
 APPENDIX_READING = {
     "lr_schedule": "constant", "clip_value_loss": False, "adv_norm_scope": "minibatch", "adam_eps": 1e-5,
     "head_init": "small", "early_stop": False, "corruption": "current", "repeat_failed_for": 0,
-    "lights_out": "distinct", "start_state": "zeros",
+    "lights_out": "distinct", "start_state": "zeros", "lighthouse_teacher": "wall_follower",
 }
 CHOICES = {
     "lr_schedule": ("linear", "constant"),
@@ -36,6 +36,7 @@ CHOICES = {
     "start_state": ("learned", "zeros"),
     "corruption": ("sticky", "current"),
     "lights_out": ("zeros", "distinct"),
+    "lighthouse_teacher": ("released", "wall_follower"),
 }
 
 
@@ -78,6 +79,7 @@ class TrainConfig:
     world_radius: int = 15  # lighthouse: R
     view_radius: int = 1  # lighthouse: i
     expert_view_radius: Optional[int] = None  # lighthouse: j (None: = view_radius)
+    lighthouse_teacher: str = "released"  # lighthouse: the released code's optimal teacher, or wall_follower (ours before)
     max_steps: Optional[int] = None  # None: 1000 (lighthouse), 100 (poisoned_doors), 4 * size^2 (crossing)
     corruption: str = "sticky"  # corrupt-expert tasks: sticky (released) or current (appendix)
     repeat_failed_for: Optional[int] = None  # crossing: replay failed layouts for this many steps; None: task's
@@ -175,7 +177,8 @@ class TrainConfig:
         """
         if self.task == "lighthouse":
             return {"world_radius": self.world_radius, "view_radius": self.view_radius,
-                    "expert_view_radius": self.expert_view_radius, "max_steps": self.max_steps}
+                    "expert_view_radius": self.expert_view_radius, "max_steps": self.max_steps,
+                    "teacher": self.lighthouse_teacher}
         if self.task in CROSSING_TASKS:
             return {"max_steps": self.max_steps, "corruption": self.corruption, "lights_out": self.lights_out,
                     "repeat_failed_for": 0 if validation else self.repeat_failed_for,

@@ -215,7 +215,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     env_seed = cfg.seed if not resume else cfg.seed * 1_000_003 + counters["step"]  # fresh episodes
     collector = RolloutCollector(make_batched(cfg.task, B, seed=env_seed, **cfg.env_kwargs()), model, rng)
     resume_every = max(1, num_updates // 10)  # resume points also between evaluations (Lighthouse has none)
-    optimal_length = (expert_mean_episode_length(cfg.world_radius, cfg.view_radius, cfg.max_steps)
+    optimal_length = (expert_mean_episode_length(cfg.world_radius, cfg.view_radius, cfg.max_steps, cfg.lighthouse_teacher)
                       if cfg.early_stop and cfg.task == "lighthouse" else None)
 
     metrics_log = run.log("metrics.csv", METRIC_FIELDS, keep_until_step=counters["step"] if resume else None)
@@ -304,9 +304,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                "steps_per_second": round(step / wall, 1), **extras.demo_info, **final}
     if cfg.task == "lighthouse":
         summary["expert_mean_episode_length"] = expert_mean_episode_length(
-            cfg.world_radius, cfg.expert_view_radius, cfg.max_steps)
+            cfg.world_radius, cfg.expert_view_radius, cfg.max_steps, cfg.lighthouse_teacher)
         summary["student_view_expert_mean_episode_length"] = expert_mean_episode_length(
-            cfg.world_radius, cfg.view_radius, cfg.max_steps)
+            cfg.world_radius, cfg.view_radius, cfg.max_steps, cfg.lighthouse_teacher)
     save_checkpoint(run.checkpoints / "final.pt", model, cfg, summary)
     run.write_json(run.SUMMARY, summary)
     return summary
