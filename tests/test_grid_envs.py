@@ -307,3 +307,25 @@ def test_pd_defaults_are_the_released_codes():
         assert not (term[0] or trunc[0]) and obs[0] == 0
     _, r, term, trunc, _ = env.step(np.array([0]))
     assert trunc[0] and not term[0] and r[0] == 0
+
+
+def test_lh_design_features_are_the_released_factorial_design():
+    # the released FactorialDesignCornerSensor(degree=-1): patsy's coding of the six-way interaction
+    import itertools
+
+    import pandas as pd
+    import patsy
+
+    names, levels = ["s0", "s1", "s2", "s3", "b0", "a0"], (4, 4, 4, 4, 5, 5)
+    tuples = np.array(list(itertools.product(*[range(k) for k in levels])))
+    formula = ":".join(f"C({n}, levels={list(range(k))})" for n, k in zip(names, levels))
+    released = np.asarray(patsy.dmatrix(formula, pd.DataFrame(tuples, columns=names)), dtype=bool)
+    released = released[np.argsort(lh.obs_index(tuples))]  # rows in our observation-index order
+    table = lh.design_features()
+    assert table.shape == (lh.OBS_SIZE, 13) and table.min() == 0 and table.max() == lh.OBS_SIZE
+    ours = np.zeros((lh.OBS_SIZE, lh.OBS_SIZE + 1), dtype=bool)
+    ours[np.arange(lh.OBS_SIZE)[:, None], table] = True
+    ours = ours[:, :-1]  # drop the padding column
+    columns = lambda m: sorted(map(bytes, np.packbits(m.T, axis=1)))  # each feature as the set of tuples it is on in
+    assert columns(ours) == columns(released)
+    assert (ours[:, 0]).all()  # feature 0 is the intercept

@@ -263,3 +263,25 @@ def test_lighthouse_advisor_matches_the_teacher_without_gap(tmp_path):
     s = train(TrainConfig(task="lighthouse", method="advisor", view_radius=5, out_dir=str(tmp_path),
                           progress=False, eval_every=0))
     assert s["mean_episode_length"] <= 1.05 * s["expert_mean_episode_length"]
+
+
+def test_the_released_lighthouse_model_is_linear_in_the_design_features():
+    from coopnav_advisor.grid.lighthouse import OBS_SIZE, design_features
+    from coopnav_advisor.ppo.models import DesignLinearActorCritic, build_model
+
+    torch.manual_seed(0)
+    model = DesignLinearActorCritic(4)
+    w = model.weight[:OBS_SIZE].detach().t()  # (2A + 1, features), orthogonal rows as AllenAct's init
+    assert torch.allclose(w @ w.t(), torch.eye(9), atol=1e-5) and (model.bias == 0).all()
+    dense = torch.zeros(OBS_SIZE, OBS_SIZE + 1)
+    dense[torch.arange(OBS_SIZE)[:, None], torch.from_numpy(design_features())] = 1.0
+    obs = torch.randint(0, OBS_SIZE, (6, 5))
+    expected = dense[obs.reshape(-1), :OBS_SIZE] @ model.weight[:OBS_SIZE] + model.bias
+    main, aux, value = model.unroll(obs, torch.zeros(6, 5, dtype=torch.bool), model.initial_state(5))
+    torch.testing.assert_close(torch.cat([main, aux, value[..., None]], -1).reshape(30, 9), expected)
+    (main.sum() + aux.sum() + value.sum()).backward()
+    assert model.weight.grad[OBS_SIZE].abs().max() == 0  # the padding row is never updated
+    assert isinstance(build_model("lighthouse", OBS_SIZE, 4), DesignLinearActorCritic)
+    assert isinstance(build_model("lighthouse", OBS_SIZE, 4, lighthouse_features="one_hot"), OneHotLinearActorCritic)
+    with pytest.raises(ValueError, match="lighthouse_features must be one of design, one_hot"):
+        build_model("lighthouse", OBS_SIZE, 4, lighthouse_features="tiles")

@@ -359,14 +359,15 @@ def test_runs_recorded_before_the_released_defaults_keep_their_settings():
         TrainConfig.from_run_json({**old, "bogus": 1})
 
 
-def test_lighthouse_runs_use_the_released_teacher_and_old_runs_the_wall_follower():
+def test_lighthouse_runs_use_the_released_teacher_and_features_and_old_runs_their_own():
     from coopnav_advisor.grid import make_batched
 
     cfg = TrainConfig(task="lighthouse", view_radius=9).resolved()
     assert cfg.lighthouse_teacher == "released"
     assert make_batched("lighthouse", 2, seed=0, **cfg.env_kwargs()).teacher == "released"
     old = TrainConfig.from_run_json({"task": "lighthouse", "method": "advisor", "view_radius": 9}).resolved()
-    assert old.lighthouse_teacher == "wall_follower"
+    assert old.lighthouse_teacher == "wall_follower" and old.lighthouse_features == "one_hot"
+    assert cfg.lighthouse_features == "design"
     assert make_batched("lighthouse", 2, seed=0, **old.env_kwargs()).teacher == "wall_follower"
     with pytest.raises(ValueError, match="lighthouse_teacher must be one of released, wall_follower"):
         TrainConfig(task="lighthouse", lighthouse_teacher="oracle").resolved()

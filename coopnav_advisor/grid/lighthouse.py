@@ -25,10 +25,17 @@ Observation. The agent's view is summarised, as in the paper's code, by a tuple 
   agent stands on, else 4;
 - ``last_action`` in 0..4 (4 = none yet).
 
-The tuple is one-hot encoded over all ``4^4 * 5 * 5 = 6400`` combinations (``OBS_SIZE``), so a
-linear map followed by a softmax can represent any policy of the tuple, i.e. any
-``f^i``-restricted policy in the sense of the paper (its Proposition 1). The batched core returns
-the index of the hot feature (``obs_index``); the Gymnasium view returns the one-hot vector.
+The tuple takes ``4^4 * 5 * 5 = 6400`` values (``OBS_SIZE``); the batched core returns its index
+(``obs_index``), the Gymnasium view its one-hot vector. A linear map of either encoding below,
+then a softmax, can represent any policy of the tuple, i.e. any ``f^i``-restricted policy in the
+sense of the paper (its Proposition 1):
+
+- one-hot: one feature per tuple value;
+- the released code's factorial design (``design_features``): the full-rank treatment coding
+  that ``patsy`` gives the six-way interaction of the tuple's entries as factors, with an
+  intercept (its ``FactorialDesignCornerSensor(degree=-1)``): also 6400 binary features, but a
+  tuple activates 1 to 13 of them (the intercept and the codes of sub-interactions it shares with
+  other tuples), so what is learnt for one tuple carries over to similar ones.
 
 Teachers: rule-based ``f^j``-restricted policies, functions of the tuple at view radius
 ``j = expert_view_radius`` (its own memory of seen corners). ``teacher`` picks one:
@@ -66,6 +73,7 @@ numpy (used for training), ``LighthouseEnv`` is the Gymnasium ``Env`` over a bat
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import gymnasium as gym
@@ -95,6 +103,7 @@ __all__ = [
     "teacher_action",
     "TEACHERS",
     "obs_index",
+    "design_features",
     "expert_mean_episode_length",
     "optimal_mean_episode_length",
     "OBS_SIZE",
@@ -112,6 +121,60 @@ def obs_index(tuples: np.ndarray) -> np.ndarray:
     """Index of the hot feature for observation tuples (..., 6) -> (...,) in [0, OBS_SIZE)."""
     t = np.asarray(tuples, dtype=np.int64)
     return t[..., 0] + 4 * t[..., 1] + 16 * t[..., 2] + 64 * t[..., 3] + 256 * t[..., 4] + 1280 * t[..., 5]
+
+
+#: Levels of the tuple's six entries (four corners, border, last action).
+_TUPLE_LEVELS = (4, 4, 4, 4, 5, 5)
+
+
+def _design_subterms(num_factors: int) -> list[frozenset]:
+    """patsy's coding of the interaction of all factors, given an intercept: the interaction is
+    expanded into every non-empty subset of its factors, each coded reduced (treatment contrasts,
+    level 0 dropped), shortest first; then, while a subterm is another one plus a single reduced
+    factor, the pair merges into the shorter one with that factor coded full (every level).
+    A subterm is a set of (factor, full) pairs."""
+    subsets = sorted((s for r in range(1, num_factors + 1) for s in itertools.combinations(range(num_factors), r)),
+                     key=len)
+    terms = [frozenset((f, False) for f in s) for s in subsets]
+    merged = True
+    while merged:
+        merged = False
+        for i, short in enumerate(terms):
+            long = next((j for j in range(i + 1, len(terms)) if len(terms[j]) == len(short) + 1 and terms[j] > short),
+                        None)
+            if long is not None:
+                (extra,) = terms[long] - short
+                terms[long] = short | {(extra[0], True)}
+                terms.pop(i)
+                merged = True
+                break
+    return terms
+
+
+def design_features() -> np.ndarray:
+    """(OBS_SIZE, 13) int64: the released factorial design's active features of every observation
+    index, in 0..OBS_SIZE-1, padded with OBS_SIZE (see the module docstring). Feature 0 is the
+    intercept; checked against ``patsy.dmatrix`` in the tests."""
+    index = np.arange(OBS_SIZE)
+    tuples = np.stack([index // 4**k % 4 for k in range(4)] + [index // 256 % 5, index // 1280], axis=1)
+    columns = [np.zeros(OBS_SIZE, dtype=np.int64)]  # the intercept
+    offset = 1
+    for term in _design_subterms(len(_TUPLE_LEVELS)):
+        active = np.ones(OBS_SIZE, dtype=bool)
+        code = np.zeros(OBS_SIZE, dtype=np.int64)
+        size = 1
+        for factor, full in sorted(term):
+            levels = _TUPLE_LEVELS[factor] - (0 if full else 1)
+            value = tuples[:, factor] - (0 if full else 1)
+            active &= value >= 0
+            code = code * levels + np.maximum(value, 0)
+            size *= levels
+        columns.append(np.where(active, offset + code, OBS_SIZE))
+        offset += size
+    assert offset == OBS_SIZE  # full rank: as many features as tuple values
+    table = np.sort(np.stack(columns, axis=1), axis=1)
+    width = int((table < OBS_SIZE).sum(1).max())
+    return table[:, :width]
 
 
 def expert_action(tuples: np.ndarray) -> np.ndarray:

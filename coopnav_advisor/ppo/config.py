@@ -28,6 +28,7 @@ APPENDIX_READING = {
     "lr_schedule": "constant", "clip_value_loss": False, "adv_norm_scope": "minibatch", "adam_eps": 1e-5,
     "head_init": "small", "early_stop": False, "corruption": "current", "repeat_failed_for": 0,
     "lights_out": "distinct", "start_state": "zeros", "lighthouse_teacher": "wall_follower",
+    "lighthouse_features": "one_hot",
 }
 CHOICES = {
     "lr_schedule": ("linear", "constant"),
@@ -37,6 +38,7 @@ CHOICES = {
     "corruption": ("sticky", "current"),
     "lights_out": ("zeros", "distinct"),
     "lighthouse_teacher": ("released", "wall_follower"),
+    "lighthouse_features": ("design", "one_hot"),
 }
 
 
@@ -80,6 +82,7 @@ class TrainConfig:
     view_radius: int = 1  # lighthouse: i
     expert_view_radius: Optional[int] = None  # lighthouse: j (None: = view_radius)
     lighthouse_teacher: str = "released"  # lighthouse: the released code's optimal teacher, or wall_follower (ours before)
+    lighthouse_features: str = "design"  # lighthouse: the released factorial design of the observation, or one_hot
     max_steps: Optional[int] = None  # None: 1000 (lighthouse), 100 (poisoned_doors), 4 * size^2 (crossing)
     corruption: str = "sticky"  # corrupt-expert tasks: sticky (released) or current (appendix)
     repeat_failed_for: Optional[int] = None  # crossing: replay failed layouts for this many steps; None: task's

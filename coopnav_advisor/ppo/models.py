@@ -14,14 +14,17 @@ Both models share one interface so that the PPO loop does not care which task it
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
-__all__ = ["OneHotLinearActorCritic", "LSTMActorCritic", "build_model", "START_STATES"]
+__all__ = ["OneHotLinearActorCritic", "DesignLinearActorCritic", "LSTMActorCritic", "build_model", "START_STATES",
+           "LIGHTHOUSE_FEATURES"]
 
 
 HEAD_INITS = ("orthogonal", "small")
+LIGHTHOUSE_FEATURES = ("design", "one_hot")
 START_STATES = ("learned", "zeros")
 
 
@@ -117,6 +120,43 @@ class OneHotLinearActorCritic(nn.Module):
         return (*self.heads(obs), state) if return_state else self.heads(obs)
 
 
+class DesignLinearActorCritic(nn.Module):
+    """2D-Lighthouse model of the released code: main actor, auxiliary actor and critic are the rows
+    of one linear layer on the factorial design features of the observation
+    (``grid.lighthouse.design_features``), initialised orthogonally with zero bias
+    (``LinearAdvisorActorCritic``). A tuple activates at most 13 of the 6400 features, so the layer
+    is applied as a sum of the active rows of its (features, 2A + 1) weight table."""
+
+    def __init__(self, num_actions: int) -> None:
+        super().__init__()
+        from coopnav_advisor.grid.lighthouse import OBS_SIZE, design_features
+
+        self.num_actions = num_actions
+        self.padding = OBS_SIZE
+        self.register_buffer("features", torch.from_numpy(design_features()), persistent=False)
+        weight = torch.empty(2 * num_actions + 1, OBS_SIZE)
+        nn.init.orthogonal_(weight)
+        # one extra zero row stands for "no feature" in the padded feature lists (never updated)
+        self.weight = nn.Parameter(torch.cat([weight.t(), torch.zeros(1, 2 * num_actions + 1)]))
+        self.bias = nn.Parameter(torch.zeros(2 * num_actions + 1))
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return torch.zeros(batch, 0)
+
+    def heads(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        feats = self.features[obs.reshape(-1)]
+        out = F.embedding_bag(feats, self.weight, mode="sum", padding_idx=self.padding) + self.bias
+        out = out.reshape(*obs.shape, -1)
+        A = self.num_actions
+        return out[..., :A], out[..., A:2 * A], out[..., 2 * A]
+
+    def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
+        return (*self.heads(obs), state)
+
+    def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
+        return (*self.heads(obs), state) if return_state else self.heads(obs)
+
+
 class LSTMActorCritic(nn.Module):
     """PoisonedDoors model: Embedding(4, 128) -> LSTM(128) -> main actor, aux actor, critic (linear).
 
@@ -160,12 +200,14 @@ class LSTMActorCritic(nn.Module):
 
 
 def build_model(task: str, obs_size: int, num_actions: int, head_init: str = "orthogonal",
-                start_state: str = "learned") -> nn.Module:
+                start_state: str = "learned", lighthouse_features: str = "design") -> nn.Module:
     """The appendix A.8 model of ``task`` ('lighthouse', 'poisoned_doors' or a MiniGrid crossing task).
 
     Recurrent models: ``head_init`` "orthogonal" as the released code, or "small" (see
     ``add_policy_heads``); ``start_state`` "learned" as the released code, or "zeros" (see
-    ``add_start_state``). The linear Lighthouse model has no state and starts at zero either way.
+    ``add_start_state``). Lighthouse: linear on the released factorial design
+    (``lighthouse_features="design"``, ``DesignLinearActorCritic``) or on the one-hot tuple
+    (``"one_hot"``, ``OneHotLinearActorCritic``, zero-initialised).
     """
     from coopnav_advisor.grid import CROSSING_TASKS
 
@@ -174,6 +216,11 @@ def build_model(task: str, obs_size: int, num_actions: int, head_init: str = "or
 
         return MiniGridActorCritic(num_actions, head_init=head_init, start_state=start_state)
     if task == "lighthouse":
+        if lighthouse_features not in LIGHTHOUSE_FEATURES:
+            raise ValueError(f"lighthouse_features must be one of {', '.join(LIGHTHOUSE_FEATURES)}, "
+                             f"got {lighthouse_features!r}")
+        if lighthouse_features == "design":
+            return DesignLinearActorCritic(num_actions)
         return OneHotLinearActorCritic(obs_size, num_actions)
     if task == "poisoned_doors":
         return LSTMActorCritic(obs_size, num_actions, head_init=head_init, start_state=start_state)

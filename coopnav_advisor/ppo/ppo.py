@@ -103,7 +103,7 @@ def build_run_model(cfg: TrainConfig) -> nn.Module:
     """A freshly initialised model for the resolved config ``cfg`` (from torch's global generator)."""
     probe = make_batched(cfg.task, 1, **cfg.env_kwargs())
     return build_model(cfg.task, probe.observation_size, probe.num_actions, head_init=cfg.head_init,
-                       start_state=cfg.start_state)
+                       start_state=cfg.start_state, lighthouse_features=cfg.lighthouse_features)
 
 
 def save_checkpoint(path: Path, model: nn.Module | dict[str, torch.Tensor], config: TrainConfig,
