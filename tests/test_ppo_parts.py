@@ -316,8 +316,10 @@ def test_cli_resume(tmp_path, capsys):
 
 def test_early_stop_ignores_teacher_forced_episodes_and_starts_each_stage_empty(tmp_path):
     """bc_tf1 executes the expert, so its training episodes are optimal while the student is not:
-    they must not stop the run; bc_tf1_then_ppo's PPO stage must not stop on stage 1's episodes."""
-    kw = dict(task="lighthouse", world_radius=4, view_radius=4, num_envs=10, rollout_steps=50)
+    they must not stop the run; bc_tf1_then_ppo's PPO stage must not stop on stage 1's episodes.
+    A rollout of 200 steps holds fewer than the 50 episodes (of at least 8 steps) the criterion
+    needs, so a stop at the PPO stage's first update would have counted stage 1's."""
+    kw = dict(task="lighthouse", world_radius=4, view_radius=4, num_envs=10, rollout_steps=20)
     tf1 = train(_cfg(tmp_path, method="bc_tf1", total_steps=6_000, name="tf1", **kw))
     assert not tf1["stopped_early"] and tf1["steps"] == 6_000
     two = train(_cfg(tmp_path, method="bc_tf1_then_ppo", total_steps=8_000, name="two", **kw))
