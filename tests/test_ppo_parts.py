@@ -314,6 +314,25 @@ def test_cli_resume(tmp_path, capsys):
     assert "already holds a run" in capsys.readouterr().err
 
 
+def test_near_optimal_is_allenacts_stop_if_near_optimal():
+    from coopnav_advisor.ppo.ppo import near_optimal, near_optimal_state
+
+    state = near_optimal_state(10_000)  # refreshed at the first update at or after step 10k, then every 10k
+    assert not near_optimal(state, [70] * 60, 8_000, 10_000, 72.0)  # no refresh before the check
+    assert near_optimal(state, [], 10_000, 10_000, 72.0)  # 60 episodes in the window: memory of 60 at 70
+    assert len(state["memory"]) == 60 and state["next_check"] == 20_000 and state["window"] == []
+    # a window of fewer episodes than the memory overwrites only its first slots
+    assert not near_optimal(state, [100] * 20, 20_000, 10_000, 72.0)
+    assert np.mean(state["memory"]) == pytest.approx(80.0)  # (20 x 100 + 40 x 70) / 60
+    state = near_optimal_state(10_000)
+    # windows of fewer than 50 episodes never fill the memory: no stop however short the episodes
+    for step in range(10_000, 100_001, 10_000):
+        assert not near_optimal(state, [30] * 49, step, 10_000, 72.0)
+    state = near_optimal_state(10_000)
+    assert not near_optimal(state, [76] * 50, 10_000, 10_000, 72.0)  # 76 > 1.05 x 72 = 75.6
+    assert near_optimal(state, [75] * 50, 20_000, 10_000, 72.0)
+
+
 def test_early_stop_ignores_teacher_forced_episodes_and_starts_each_stage_empty(tmp_path):
     """bc_tf1 executes the expert, so its training episodes are optimal while the student is not:
     they must not stop the run; bc_tf1_then_ppo's PPO stage must not stop on stage 1's episodes.

@@ -43,9 +43,9 @@ from tqdm import tqdm
 from coopnav_advisor import checkpoint
 from coopnav_advisor.grid import CROSSING_TASKS, make_batched
 from coopnav_advisor.ppo.config import TrainConfig
-from coopnav_advisor.ppo.ppo import (EARLY_STOP_EPISODES, EVAL_FIELDS, METRIC_FIELDS, VALIDATION_SEED,
-                                     advance_schedules, build_run_model, metrics_row, save_checkpoint,
-                                     validation_goals, write_resume_point)
+from coopnav_advisor.ppo.ppo import (EARLY_STOP_WINDOW, EVAL_FIELDS, METRIC_FIELDS, VALIDATION_SEED,
+                                     advance_schedules, build_run_model, metrics_row, near_optimal_state,
+                                     save_checkpoint, validation_goals, write_resume_point)
 from coopnav_advisor.ppo.rollout import Rollout, gae, sample_actions
 from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, Stage, compose_policy_loss, plan, stage_index, value_loss
 from coopnav_advisor.ppo.stacked import StackedAdam, StackedModel, clip_grad_norm_per_draw
@@ -349,8 +349,6 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
     lrs = torch.tensor([c.lr for c in cfgs], dtype=torch.float64)
     optimizer = StackedAdam(model.named_stacked(), lrs, eps=first.adam_eps)
     counters = _counters(first)
-    # each draw's last student-only episodes, as a single run keeps them (for the early stop)
-    recent: list[list[int]] = [[] for _ in range(K)]
     if any(resuming):
         for k, run in enumerate(runs):
             tensors, _ = checkpoint.load_checkpoint(run.checkpoints / "last.pt")
@@ -358,8 +356,9 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
             optimizer.load_draw(k, tensors["optimizer"])
             generators[k].set_state(tensors["torch_rng"])
             rngs[k].bit_generator.state = tensors["rng"]
-            restored = dict(tensors["counters"])  # the same in every draw (lockstep) but for:
-            recent[k] = restored.pop("recent_lengths")
+            restored = dict(tensors["counters"])  # the same in every draw (lockstep) but for the early stop's
+            restored.pop("early_stop", None)  # memory, unused here (no early stop in a population) ...
+            restored.pop("recent_lengths", None)  # ... or, in older resume points, its episodes
             if k and restored["step"] != counters["step"]:
                 raise ValueError(f"the runs of a population resume from one step; {run.path} is at step "
                                  f"{restored['step']}, {runs[0].path} at {counters['step']}")
@@ -410,10 +409,6 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
             wall = round(time.time() - start_time, 2)
             for k, log in enumerate(metrics_logs):
                 lengths = rollout.finished_lengths[k]
-                if stage_index(stages[k], step)[0] != where[k][0]:
-                    recent[k] = []
-                elif now[k].teacher_forcing == 0.0:
-                    recent[k] = (recent[k] + lengths)[-EARLY_STOP_EPISODES:]
                 log.write(metrics_row(step, wall, now[k], rollout.finished_returns[k], lengths, float(clip[k]),
                                       float(lr[k]), {name: float(value[k]) for name, value in stats.items()}))
             finished = counters["update"] == num_updates
@@ -425,7 +420,8 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
                     counters["wall_time"] = time.time() - start_time
                     for k, (run, c) in enumerate(zip(runs, cfgs)):
                         _save_resume_point(run, model, optimizer, draws, k, c, float(lr[k]),
-                                           {**counters, "recent_lengths": recent[k]}, last_eval[k])
+                                           {**counters, "early_stop": near_optimal_state(EARLY_STOP_WINDOW * c.max_steps)},
+                                           last_eval[k])
                 if ckpt_due:
                     for k, (run, c) in enumerate(zip(runs, cfgs)):
                         save_checkpoint(run.checkpoints / f"step{step}.pt", model.draw_state_dict(k), c,

@@ -47,8 +47,34 @@ METRIC_FIELDS = [
 EVAL_FIELDS = ["step", "wall_time", "mean_return", "mean_episode_length", "success_rate"]
 #: The validation episodes' seed: the same episodes at every evaluation of every run.
 VALIDATION_SEED = 2**31 - 1
-#: Lighthouse's released early stop: the last 50 training episodes average within 5% of optimal.
-EARLY_STOP_EPISODES, EARLY_STOP_TOLERANCE = 50, 0.05
+#: Lighthouse's released early stop (AllenAct's ``StopIfNearOptimal`` as the released configs build it):
+#: a memory of 50 episode lengths, 5% above optimal, refreshed every 10 max-length episodes' worth of steps.
+EARLY_STOP_EPISODES, EARLY_STOP_TOLERANCE, EARLY_STOP_WINDOW = 50, 0.05, 10
+
+
+def near_optimal_state(next_check: int) -> dict[str, Any]:
+    """A fresh early-stop memory (each stage starts one), next refreshed at step ``next_check``."""
+    return {"memory": [0.0] * EARLY_STOP_EPISODES, "filled": False, "window": [], "next_check": next_check}
+
+
+def near_optimal(state: dict[str, Any], lengths: list, step: int, interval: int, optimal: float) -> bool:
+    """Add the episodes that ended in the last update to the window; at the first update at least
+    ``interval`` steps after the last refresh (the released configs' logging interval), write the
+    window's mean length into the memory as ``StopIfNearOptimal`` does: all of it when the window
+    holds at least as many episodes as the memory (which then grows to the window's count), else
+    its first slots, one per episode. The run is near optimal once the memory has been filled whole
+    and its mean is below ``optimal`` x 1.05."""
+    state["window"].extend(lengths)
+    if step >= state["next_check"]:
+        state["next_check"] = step + interval
+        window, state["window"] = state["window"], []
+        if window:
+            mean = float(np.mean(window))
+            if len(window) >= len(state["memory"]):
+                state["memory"], state["filled"] = [mean] * len(window), True
+            else:
+                state["memory"][:len(window)] = [mean] * len(window)
+    return state["filled"] and float(np.mean(state["memory"])) < optimal * (1 + EARLY_STOP_TOLERANCE)
 
 
 def validation_goals(task: str, episodes: int) -> np.ndarray | None:
@@ -160,10 +186,12 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
       ``demos`` (default ``out_dir/demos/``, generated there if missing; ``ppo.demos``) and take
       batches of ``num_envs // num_minibatches`` streams x ``rollout_steps`` steps; ``bc_demo``
       collects no rollouts (its clock still advances by one rollout's steps per iteration).
-    - ``early_stop`` (2D-Lighthouse by default): the run stops, in its last stage, once the last 50
-      training episodes of that stage that the student acted in alone (no teacher forcing) average
-      within 5% of the optimal episode length (the released ``StopIfNearOptimal``, whose memory
-      each stage starts empty; upstream also lets it end a first stage early, here it does not).
+    - ``early_stop`` (2D-Lighthouse by default): the run stops, in its last stage, once the
+      released ``StopIfNearOptimal`` says so (``near_optimal``): every 10 x ``max_steps`` steps the
+      mean length of the training episodes that ended since (those the student acted in alone, no
+      teacher forcing) fills a memory of 50, and the run stops when the memory is full and its mean
+      within 5% of the optimal episode length. Each stage starts an empty memory; upstream also
+      lets the criterion end a first stage early, here it does not.
     - Model (appendix A.8, ``ppo.models``): heads initialised as ``head_init``; the recurrent
       models start every episode from a learned state (``start_state`` = "learned", the released
       code's) or from zeros.
@@ -208,10 +236,14 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         extras.returns_rms = RunningMeanStd()
     params = [*model.parameters(), *(extras.discriminator.parameters() if extras.discriminator else ())]
     optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+    stop_interval = EARLY_STOP_WINDOW * cfg.max_steps
     counters = {"update": 0, "step": 0, "wall_time": 0.0, "next_eval": cfg.eval_every or math.inf,
-                "next_ckpt": cfg.checkpoint_every or math.inf, "recent_lengths": []}
+                "next_ckpt": cfg.checkpoint_every or math.inf, "early_stop": near_optimal_state(stop_interval)}
     if resume:
         counters = _restore(run, model, optimizer, rng, extras)
+        if "early_stop" not in counters:  # a resume point from before the released window was matched
+            counters.pop("recent_lengths", None)
+            counters["early_stop"] = near_optimal_state(counters["step"] + stop_interval)
     env_seed = cfg.seed if not resume else cfg.seed * 1_000_003 + counters["step"]  # fresh episodes
     collector = RolloutCollector(make_batched(cfg.task, B, seed=env_seed, **cfg.env_kwargs()), model, rng)
     resume_every = max(1, num_updates // 10)  # resume points also between evaluations (Lighthouse has none)
@@ -268,17 +300,18 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             counters["update"] += 1
             counters["step"] = step
             lengths = rollout.finished_lengths if rollout is not None else []
-            if stage_index(stages, step)[0] != k:  # a new stage's criterion starts with an empty memory
-                counters["recent_lengths"] = []
-            elif stage.teacher_forcing == 0.0:
-                counters["recent_lengths"] = (counters["recent_lengths"] + lengths)[-EARLY_STOP_EPISODES:]
             metrics_log.write(metrics_row(step, round(time.time() - start_time, 2), stage,
                                           rollout.finished_returns if lengths else [], lengths, clip, lr, stats))
-            recent = counters["recent_lengths"]
-            # the released criterion watches the student's own episodes in the run's last stage
-            stopped_early = (optimal_length is not None and k == len(stages) - 1 and stage.teacher_forcing == 0.0
-                             and len(recent) == EARLY_STOP_EPISODES
-                             and np.mean(recent) < optimal_length * (1 + EARLY_STOP_TOLERANCE))
+            # the released criterion, watching the student's own episodes in the run's last stage (its
+            # refresh clock runs through every stage, as the released logging interval does)
+            stopped_early = False
+            if optimal_length is not None:
+                watched = k == len(stages) - 1 and stage.teacher_forcing == 0.0
+                near = near_optimal(counters["early_stop"], lengths if watched else [], step, stop_interval,
+                                    optimal_length)
+                stopped_early = watched and near
+                if stage_index(stages, step)[0] != k:  # a new stage's criterion starts with an empty memory
+                    counters["early_stop"] = near_optimal_state(counters["early_stop"]["next_check"])
             finished = stopped_early or counters["update"] == num_updates
             eval_due, ckpt_due = advance_schedules(counters, step, cfg)
             if not finished:  # the final evaluation and checkpoint come after the loop
