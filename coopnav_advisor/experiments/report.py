@@ -277,16 +277,24 @@ def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500,
             return _merged_report(outs, m, reps, seed, report_dir)
         out = outs[0]
     out = Path(out)
-    if load_plan(out).get("trainer") == "coopnav":
+    kind = _report_kind(load_plan(out))
+    if kind == "coopnav":
         from coopnav_advisor.experiments.coopnav_sweep_report import coopnav_report
 
         return coopnav_report(out, report_dir, teacher_episodes=teacher_episodes)
-    if {t.task for t in load_plan(out)["trials"]} == {"lighthouse"}:
+    if kind == "lighthouse":
         from coopnav_advisor.experiments.lighthouse_report import lighthouse_report
 
         return lighthouse_report(out, report_dir)
     plan, groups = load_groups(out)
     return _write_grid_reports(plan["name"], groups, Path(report_dir) if report_dir is not None else out, m, reps, seed)
+
+
+def _report_kind(plan: dict[str, Any]) -> str:
+    """Which report a sweep gets: "coopnav" (Fig. A.6), "lighthouse" (Table A.1) or "grid" (Table A.5)."""
+    if plan.get("trainer") == "coopnav":
+        return "coopnav"
+    return "lighthouse" if {t.task for t in plan["trials"]} == {"lighthouse"} else "grid"
 
 
 def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: str | Path | None) -> list[Path]:
@@ -295,7 +303,7 @@ def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: s
     names, groups, seen = [], [], {}
     for out in outs:
         plan = load_plan(out)
-        if plan.get("trainer") == "coopnav" or {t.task for t in plan["trials"]} == {"lighthouse"}:
+        if _report_kind(plan) != "grid":
             raise SweepError(f"{out}: only random-search grid-task sweeps can be reported together "
                              "(CoopNav and Lighthouse sweeps have their own reports)")
         names.append(plan["name"])
