@@ -235,3 +235,14 @@ def test_only_a_last_line_cut_short_is_forgiven(tmp_path):
     assert parse_jsonl('{"a": 1}\n{"b": 2', tmp_path / "f") == [{"a": 1}]
     with pytest.raises(ValueError, match="line 1 is not valid JSON"):
         parse_jsonl('{"a": 1\n{"b": 2}\n', tmp_path / "f")
+
+
+def test_status_budget_of_a_trial_left_to_the_task_default(tmp_path):
+    from coopnav_advisor.experiments.spec import Trial
+    from coopnav_advisor.experiments.sweep import _progress
+
+    # No total_steps in the trial and no config.json yet: the budget is the task's default.
+    lighthouse = Trial(task="lighthouse", routine="bc", draw=0, params={"seed": 3})
+    assert _progress(lighthouse, tmp_path / "not-started") == (0, 300_000)
+    doors = Trial(task="poisoned_doors", routine="ppo", draw=0, params={"seed": 3, "total_steps": 1234})
+    assert _progress(doors, tmp_path / "not-started") == (0, 1234)

@@ -276,7 +276,12 @@ def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
         with contextlib.suppress(ValueError, OSError):
             budget = json.loads(config_path.read_text()).get(trainer.budget_field, budget)
     if budget is None:
-        budget = trainer.fields()[trainer.budget_field].default
+        # The field's default may be "the task's default" (None), so ask the resolved config.
+        with contextlib.suppress(ValueError, TypeError):
+            config = trainer.make_config(trial.task, trial.routine, dict(trial.params), run_dir, threads=1)
+            budget = getattr(config, trainer.budget_field)
+    if budget is None:
+        budget = 0
     step = 0
     metrics = run_dir / "metrics.csv"
     if metrics.is_file():
