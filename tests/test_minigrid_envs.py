@@ -245,8 +245,7 @@ def test_current_corrupt_expert_is_random_while_within_nc_steps():
         corrupt = env.expert_actions()
         np.testing.assert_array_equal(corrupt, env.expert_actions())  # stable until the next step
         dist = env.expert_distance()
-        clean = np.array([expert_action_from_table(env.distances(i), env.grid_types(i), *map(int, e.agent_pos),
-                                                   int(e.agent_dir)) for i, e in enumerate(env.envs)])
+        clean = env.clean_expert_actions()
         is_far = alive & (dist > n_c)
         is_near = alive & (dist <= n_c) & (dist > 0)
         np.testing.assert_array_equal(corrupt[is_far], clean[is_far])
@@ -298,8 +297,7 @@ def test_gymnasium_view():
 
 
 def _clean_expert(env: BatchedCrossing) -> np.ndarray:
-    return np.array([expert_action_from_table(env.distances(i), env.grid_types(i), *map(int, e.agent_pos),
-                                              int(e.agent_dir)) for i, e in enumerate(env.envs)])
+    return env.clean_expert_actions()
 
 
 def test_sticky_corrupt_expert_stays_random_after_coming_within_nc():

@@ -40,10 +40,18 @@ the episode terminates at the goal or on lava and is truncated after ``max_steps
 ``4 * size**2``) steps.
 
 Expert (``expert_actions``): a shortest path over (x, y, direction) states, lava and walls
-excluded, from a distance-to-goal table that one backward breadth-first search computes once per
-episode layout (``distance_table``); each action is then read in O(1). It ignores the lights and
-never uses the switch. Corrupt variants (N_C = ``corrupt_within``), the expert acts uniformly
-at random over the navigation actions:
+excluded. It ignores the lights and never uses the switch. Where several shortest paths exist,
+``expert`` picks between them:
+    - ``expert="released"`` (default): the released code's choice, networkx's bidirectional search
+      over its state graph (``released_expert.ReleasedExpert``; about 0.2 ms per new state, cached
+      per layout).
+    - ``expert="forward_first"`` (ours before): forward, then left, then right, read in O(1) from
+      a distance-to-goal table that one backward breadth-first search computes once per layout
+      (``distance_table``, ``expert_action_from_table``).
+    Both take a shortest path; they disagree in about 7% of the states a random walk visits on
+    WallCrossing S25N10, and the released expert says "forward" less often (22% against 27%).
+Corrupt variants (N_C = ``corrupt_within``), the expert acts uniformly at random over the
+navigation actions:
     - ``corruption="sticky"`` (default, the paper's released code): from the first step at which
       the agent has come within N_C of the goal, for the rest of the episode. "Within" is
       upstream's count: the shortest path's length in its state graph, which ends in one extra
@@ -68,6 +76,7 @@ Arguments of ``BatchedCrossing``
     corruption      "sticky" or "current" (see above)
     repeat_failed_for   steps a failed layout is replayed for (0: never)
     lights_out      "zeros" or "distinct" (see above)
+    expert          "released" or "forward_first": how the expert breaks ties (see above)
     seed_split      "train" or "validation": the half of MiniGrid's seed range that layouts are
                     drawn from, so that validation layouts are never training layouts
                     (``layout_seed`` holds each env's current MiniGrid seed)
@@ -90,11 +99,14 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from coopnav_advisor.grid.released_expert import ReleasedExpert
+
 __all__ = [
     "CROSSING_TASKS",
     "BatchedCrossing",
     "CrossingTaskEnv",
     "distance_table",
+    "EXPERTS",
     "expert_action_from_table",
     "LIGHTS_OUT",
     "OBS_VOCAB",
@@ -105,6 +117,8 @@ __all__ = [
 ]
 
 LEFT, RIGHT, FORWARD, SWITCH = 0, 1, 2, 3
+#: How the expert chooses between shortest paths (see the module docstring).
+EXPERTS = ("released", "forward_first")
 NUM_NAV_ACTIONS = 3
 _MINIGRID_DONE = 6  # MiniGrid's "done" action: a no-op that counts as a step (used for the switch)
 # MiniGrid's codes (minigrid.core.constants; checked by the tests), kept here so that importing
@@ -291,6 +305,7 @@ class BatchedCrossing:
         repeat_failed_for: int = 0,
         lights_out: str = "zeros",
         seed_split: str = "train",
+        expert: str = "released",
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -314,6 +329,8 @@ class BatchedCrossing:
             raise ValueError(f"lights_out must be 'zeros' or 'distinct', got {lights_out!r}")
         if seed_split not in ("train", "validation"):
             raise ValueError(f"seed_split must be 'train' or 'validation', got {seed_split!r}")
+        if expert not in EXPERTS:
+            raise ValueError(f"expert must be one of {', '.join(EXPERTS)}, got {expert!r}")
         if max_steps is None:
             max_steps = 4 * size**2
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
@@ -322,7 +339,7 @@ class BatchedCrossing:
         self.obstacle, self.size, self.num_crossings = obstacle, int(size), int(num_crossings)
         self.switch, self.corrupt_within, self.max_steps = switch, corrupt_within, int(max_steps)
         self.corruption, self.repeat_failed_for = corruption, int(repeat_failed_for)
-        self.lights_out, self.seed_split = lights_out, seed_split
+        self.lights_out, self.seed_split, self.expert = lights_out, seed_split, expert
         self.num_actions = NUM_NAV_ACTIONS + (1 if switch else 0)
         try:
             from minigrid.envs.crossing import CrossingEnv
@@ -345,6 +362,7 @@ class BatchedCrossing:
         for env in self.envs:
             env.gen_obs = _no_obs  # MiniGrid's own view is never needed
         self._dist: list[np.ndarray | None] = [None] * n
+        self._released: list[ReleasedExpert | None] = [None] * n
         self._expert_cache: np.ndarray | None = None
         #: per env, the MiniGrid seed of the current layout
         self.layout_seed = np.full(n, -1, dtype=np.int64)
@@ -375,6 +393,7 @@ class BatchedCrossing:
             self._grids[i, _PAD:-_PAD, _PAD:-_PAD] = layout
             self._types[i] = layout[:, :, 0]
             self._dist[i] = None
+            self._released[i] = None
             self.layout_seed[i] = seed
             self._layout_steps[i] = 0
         self._episode_reward[i] = 0.0
@@ -481,9 +500,24 @@ class BatchedCrossing:
                 if self._corrupt(i, int(dist[x, y, d])):
                     out[i] = self.rng.integers(NUM_NAV_ACTIONS)
                 else:
-                    out[i] = expert_action_from_table(dist, self._types[i], int(x), int(y), int(d))
+                    out[i] = self._shortest_path_action(i, int(x), int(y), int(d))
             self._expert_cache = out
         return self._expert_cache.copy()
+
+    def clean_expert_actions(self) -> np.ndarray:
+        """The uncorrupted expert's action in every env's current state, (num_envs,) int64."""
+        return np.array([self._shortest_path_action(i, int(env.agent_pos[0]), int(env.agent_pos[1]),
+                                                    int(env.agent_dir)) for i, env in enumerate(self.envs)])
+
+    def _shortest_path_action(self, i: int, x: int, y: int, d: int) -> int:
+        if self.expert == "released":
+            if self._released[i] is None:
+                self._released[i] = ReleasedExpert(self._types[i])
+            action = self._released[i].action(x, y, d)
+            if action is not None:
+                return action
+            # no path (upstream would raise): the table's answer, as for the forward-first expert
+        return expert_action_from_table(self.distances(i), self._types[i], x, y, d)
 
     # ---- stepping --------------------------------------------------------------------------------
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:

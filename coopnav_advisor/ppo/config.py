@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Optional
 
 from coopnav_advisor.grid import CROSSING_TASKS, TASKS
+from coopnav_advisor.grid.crossing import EXPERTS
 from coopnav_advisor.ppo.routines import METHODS
 
 __all__ = ["TrainConfig", "TASK_DEFAULTS", "APPENDIX_READING"]
@@ -28,7 +29,7 @@ APPENDIX_READING = {
     "lr_schedule": "constant", "clip_value_loss": False, "adv_norm_scope": "minibatch", "adam_eps": 1e-5,
     "head_init": "small", "early_stop": False, "corruption": "current", "repeat_failed_for": 0,
     "lights_out": "distinct", "start_state": "zeros", "lighthouse_teacher": "wall_follower",
-    "lighthouse_features": "one_hot",
+    "lighthouse_features": "one_hot", "crossing_expert": "forward_first",
 }
 CHOICES = {
     "lr_schedule": ("linear", "constant"),
@@ -39,6 +40,7 @@ CHOICES = {
     "lights_out": ("zeros", "distinct"),
     "lighthouse_teacher": ("released", "wall_follower"),
     "lighthouse_features": ("design", "one_hot"),
+    "crossing_expert": EXPERTS,
 }
 
 
@@ -87,6 +89,7 @@ class TrainConfig:
     corruption: str = "sticky"  # corrupt-expert tasks: sticky (released) or current (appendix)
     repeat_failed_for: Optional[int] = None  # crossing: replay failed layouts for this many steps; None: task's
     lights_out: str = "zeros"  # switch tasks: zeros (released) or distinct codes (appendix A.8)
+    crossing_expert: str = "released"  # crossing: the released expert's shortest paths, or forward_first (ours before)
     # demonstration routines (bc_demo, bc_demo_ppo, advisor_demo_ppo, gail)
     demos: Optional[str] = None  # dataset .npz (coopnav_advisor.grid.demos), made there if missing; None: <out_dir>/demos/<name>
     # evaluation, outputs, machine
@@ -185,5 +188,5 @@ class TrainConfig:
         if self.task in CROSSING_TASKS:
             return {"max_steps": self.max_steps, "corruption": self.corruption, "lights_out": self.lights_out,
                     "repeat_failed_for": 0 if validation else self.repeat_failed_for,
-                    "seed_split": "validation" if validation else "train"}
+                    "seed_split": "validation" if validation else "train", "expert": self.crossing_expert}
         return {"max_steps": self.max_steps}
