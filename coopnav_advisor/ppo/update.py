@@ -15,7 +15,7 @@ from torch import nn
 from coopnav_advisor.ppo.rollout import Rollout
 from coopnav_advisor.ppo.routines import Stage, compose_policy_loss, value_loss
 
-__all__ = ["UpdateSettings", "normalise", "minibatch_groups", "ppo_update", "STAT_NAMES"]
+__all__ = ["UpdateSettings", "normalise", "minibatch_groups", "minibatch_loss", "ppo_update", "STAT_NAMES"]
 
 STAT_NAMES = ("policy_loss", "value_loss", "entropy", "il_loss", "aux_loss", "advisor_weight_mean")
 
@@ -54,39 +54,47 @@ def minibatch_groups(num_envs: int, num_minibatches: int, generator: torch.Gener
     return [groups[k] for k in order]
 
 
+def minibatch_loss(model: nn.Module, rollout: Rollout, mb: torch.Tensor, advantages: torch.Tensor,
+                   returns: torch.Tensor, stage: Stage, s: UpdateSettings):
+    """The scalar loss of the envs ``mb`` of ``rollout`` (re-unrolled from the rollout's first state),
+    the policy loss's per-sample parts and the mean critic loss. ``advantages`` are as the update
+    uses them (normalised over the rollout when ``adv_norm_scope`` says so)."""
+    logits, aux_logits, values = model.unroll(rollout.obs[:, mb], rollout.starts[:, mb], rollout.state0[mb])
+    adv = advantages[:, mb].reshape(-1)
+    if s.norm_adv and stage.uses_rl and s.adv_norm_scope == "minibatch":
+        adv = normalise(adv)
+    policy_loss, parts = compose_policy_loss(
+        stage.loss,
+        logits.reshape(-1, logits.shape[-1]),
+        aux_logits.reshape(-1, aux_logits.shape[-1]),
+        rollout.teacher[:, mb].reshape(-1),
+        rollout.actions[:, mb].reshape(-1),
+        rollout.log_probs[:, mb].reshape(-1),
+        adv,
+        clip=s.clip,
+        ent_coef=s.ent_coef,
+        alpha=s.alpha,
+        static_weight=s.static_weight,
+        train_aux=stage.train_aux,
+    )
+    value_clip = s.clip if s.clip_value_loss else None
+    critic = value_loss(values.reshape(-1), rollout.values[:, mb].reshape(-1),
+                        returns[:, mb].reshape(-1), value_clip).mean()
+    return policy_loss + (s.vf_coef * critic if stage.uses_rl else 0.0), parts, critic
+
+
 def ppo_update(model: nn.Module, optimizer: torch.optim.Optimizer, rollout: Rollout, advantages: torch.Tensor,
                stage: Stage, s: UpdateSettings) -> dict[str, float]:
     """Update ``model`` on ``rollout`` with the losses of ``stage``; returns the mean of each statistic."""
     returns = advantages + rollout.values
     if s.norm_adv and stage.uses_rl and s.adv_norm_scope == "rollout":
         advantages = normalise(advantages)
-    value_clip = s.clip if s.clip_value_loss else None
     sums = dict.fromkeys(STAT_NAMES, 0.0)
     n = 0
     T, B = rollout.shape
     for _ in range(s.epochs):
         for mb in minibatch_groups(B, s.num_minibatches):
-            logits, aux_logits, values = model.unroll(rollout.obs[:, mb], rollout.starts[:, mb], rollout.state0[mb])
-            adv = advantages[:, mb].reshape(-1)
-            if s.norm_adv and stage.uses_rl and s.adv_norm_scope == "minibatch":
-                adv = normalise(adv)
-            policy_loss, parts = compose_policy_loss(
-                stage.loss,
-                logits.reshape(-1, logits.shape[-1]),
-                aux_logits.reshape(-1, aux_logits.shape[-1]),
-                rollout.teacher[:, mb].reshape(-1),
-                rollout.actions[:, mb].reshape(-1),
-                rollout.log_probs[:, mb].reshape(-1),
-                adv,
-                clip=s.clip,
-                ent_coef=s.ent_coef,
-                alpha=s.alpha,
-                static_weight=s.static_weight,
-                train_aux=stage.train_aux,
-            )
-            critic = value_loss(values.reshape(-1), rollout.values[:, mb].reshape(-1),
-                                returns[:, mb].reshape(-1), value_clip).mean()
-            loss = policy_loss + (s.vf_coef * critic if stage.uses_rl else 0.0)
+            loss, parts, critic = minibatch_loss(model, rollout, mb, advantages, returns, stage, s)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), s.max_grad_norm)
