@@ -227,6 +227,44 @@ def test_lh_released_teacher_is_optimal():
     assert lh.expert_mean_episode_length(15, 9, teacher="wall_follower") == 57.0
 
 
+# The goal corner of each of the released test's 200 episodes, read from the released
+# environment (LightHouseEnvironment.set_seed(2**31 - 1 + k); random_reset(); corner index).
+RELEASED_TEST_CORNERS = (
+    "33101102103323010112322211220200310123222133003311031101301001012101033203233012213312102222"
+    "13310212200102202120213022230020010200131312131201233332121122200301332022322210013131022121"
+    "0001032312230230")
+
+
+def test_lh_released_test_goals_are_the_released_test_set():
+    goals = lh.released_test_goals(200)
+    assert "".join(map(str, goals)) == RELEASED_TEST_CORNERS
+    assert np.bincount(goals).tolist() == [50, 51, 57, 42]
+    # on them the released teacher is shorter than the formula's optimum (the released code's own
+    # teacher, run on its own test set: 70.6, 59.0 and 47.4 steps at i = 1, 5, 9)
+    for i, expected in ((1, 70.6), (5, 59.0), (9, 47.4)):
+        env = lh.BatchedLighthouse(200, world_radius=15, view_radius=i, seed=0)
+        env.reset(goals=goals)
+        alive, length = np.ones(200, dtype=bool), np.zeros(200)
+        while alive.any():
+            _, _, term, trunc, _ = env.step(env.expert_actions())
+            length[alive] += 1
+            alive &= ~(term | trunc)
+            env.reset_done(term | trunc)
+        assert length.mean() == pytest.approx(expected)
+
+
+def test_lh_validation_goals_follow_the_config():
+    from coopnav_advisor.ppo.config import TrainConfig
+    from coopnav_advisor.ppo.ppo import validation_goals
+
+    assert validation_goals("lighthouse", 200).tolist() == lh.released_test_goals(200).tolist()
+    assert validation_goals("lighthouse", 6, "balanced").tolist() == [0, 1, 2, 3, 0, 1]
+    with pytest.raises(ValueError, match="lighthouse_goals must be one of released, balanced"):
+        validation_goals("lighthouse", 6, "uniform")
+    assert TrainConfig(task="lighthouse").lighthouse_test_goals == "released"
+    assert TrainConfig.from_run_json({"task": "lighthouse", "method": "bc"}).lighthouse_test_goals == "balanced"
+
+
 def test_lh_released_teacher_on_hand_made_tuples():
     E, G, W, X, N = lh.EMPTY, lh.GOAL, lh.WRONG_CORNER, lh.WALL, lh.NO_ACTION
     cases = [  # corners (-,-), (-,+), (+,-), (+,+); border; last action

@@ -73,6 +73,7 @@ numpy (used for training), ``LighthouseEnv`` is the Gymnasium ``Env`` over a bat
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 from typing import Any
 
@@ -106,6 +107,8 @@ __all__ = [
     "design_features",
     "expert_mean_episode_length",
     "optimal_mean_episode_length",
+    "released_test_goals",
+    "TEST_GOALS",
     "OBS_SIZE",
     "NUM_ACTIONS",
 ]
@@ -254,6 +257,34 @@ def optimal_mean_episode_length(world_radius: int = 15, view_radius: int = 1) ->
     The released teacher attains it exactly."""
     i = min(view_radius, world_radius)
     return 0.25 * (8 * i + 10 * 2 * (world_radius - i))
+
+
+#: Validation goal sets: the released test set's corners (``released_test_goals``), or each corner equally often.
+TEST_GOALS = ("released", "balanced")
+#: The released test's first episode seed (``2**31 - 1 + TEST_SEED_OFFSET + k`` for episode k).
+RELEASED_TEST_SEED = 2**31 - 1
+
+
+def released_test_goals(episodes: int = 200) -> np.ndarray:
+    """The goal corner (index in ``CORNER_SIGNS`` order) of each episode of the released test set.
+
+    The released code tests every run on the same episodes: episode k is seeded with
+    ``2**31 - 1 + k``, through gym's ``seeding.np_random`` (the seed's SHA-512, its first 8 bytes
+    read as 32-bit words seeding a ``RandomState``), whose first ``randint(0, 4)`` is the goal.
+    These corners are not balanced (50, 51, 57 and 42 of the 200), and the released teacher's mean
+    length on them is not the formula's: 70.6 steps at i = 1 against 72, so the released "below 1.1
+    x optimal" test is 1.12 x the test set's own optimum. The values are checked against the
+    released environment in the tests.
+    """
+    _check_int("episodes", episodes, 1)
+    goals = np.empty(episodes, dtype=np.int64)
+    for k in range(episodes):
+        digest = hashlib.sha512(str(RELEASED_TEST_SEED + k).encode()).digest()[:8]
+        words = [int.from_bytes(digest[w:w + 4], "little") for w in (0, 4)]
+        while words and words[-1] == 0:  # gym drops the big integer's leading zero words
+            words.pop()
+        goals[k] = np.random.RandomState(words or [0]).randint(0, len(CORNER_SIGNS))
+    return goals
 
 
 class BatchedLighthouse:

@@ -9,6 +9,7 @@ from typing import Optional
 
 from coopnav_advisor.grid import CROSSING_TASKS, TASKS
 from coopnav_advisor.grid.crossing import EXPERTS
+from coopnav_advisor.grid.lighthouse import TEST_GOALS
 from coopnav_advisor.ppo.routines import METHODS
 
 __all__ = ["TrainConfig", "TASK_DEFAULTS", "APPENDIX_READING"]
@@ -30,6 +31,7 @@ APPENDIX_READING = {
     "head_init": "small", "early_stop": False, "corruption": "current", "repeat_failed_for": 0,
     "lights_out": "distinct", "start_state": "zeros", "lighthouse_teacher": "wall_follower",
     "lighthouse_features": "one_hot", "crossing_expert": "forward_first",
+    "lighthouse_test_goals": "balanced",
 }
 CHOICES = {
     "lr_schedule": ("linear", "constant"),
@@ -41,6 +43,7 @@ CHOICES = {
     "lighthouse_teacher": ("released", "wall_follower"),
     "lighthouse_features": ("design", "one_hot"),
     "crossing_expert": EXPERTS,
+    "lighthouse_test_goals": TEST_GOALS,
 }
 
 
@@ -85,6 +88,7 @@ class TrainConfig:
     expert_view_radius: Optional[int] = None  # lighthouse: j (None: = view_radius)
     lighthouse_teacher: str = "released"  # lighthouse: the released code's optimal teacher, or wall_follower (ours before)
     lighthouse_features: str = "design"  # lighthouse: the released factorial design of the observation, or one_hot
+    lighthouse_test_goals: str = "released"  # lighthouse evaluation: the released test set's corners, or balanced
     max_steps: Optional[int] = None  # None: 1000 (lighthouse), 100 (poisoned_doors), 4 * size^2 (crossing)
     corruption: str = "sticky"  # corrupt-expert tasks: sticky (released) or current (appendix)
     repeat_failed_for: Optional[int] = None  # crossing: replay failed layouts for this many steps; None: task's

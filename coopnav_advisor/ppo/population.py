@@ -237,12 +237,12 @@ def population_update(model: StackedModel, optimizer: StackedAdam, rollout: Roll
 
 @torch.no_grad()
 def evaluate_population(model: StackedModel, task: str, env_kwargs: dict, episodes: int,
-                        seed: int = VALIDATION_SEED) -> list[dict[str, float]]:
+                        seed: int = VALIDATION_SEED, lighthouse_goals: str = "released") -> list[dict[str, float]]:
     """``ppo.evaluate`` of every draw (each on the same ``episodes`` validation episodes)."""
     K = model.K
     envs = [make_batched(task, episodes, seed=seed, **env_kwargs) for _ in range(K)]
     generators = [torch.Generator().manual_seed(seed) for _ in range(K)]
-    goals = validation_goals(task, episodes)
+    goals = validation_goals(task, episodes, lighthouse_goals)
     obs = torch.stack([torch.from_numpy(env.reset(goals=goals)) for env in envs])
     state = model.initial_state(episodes)
     starts = torch.ones(K, episodes, dtype=torch.bool)
@@ -375,7 +375,8 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
                desc=f"{first.task}-{first.method} x{K}", unit="step")
 
     def run_eval(step: int) -> list[dict[str, float]]:
-        results = evaluate_population(model, first.task, first.env_kwargs(validation=True), first.eval_episodes)
+        results = evaluate_population(model, first.task, first.env_kwargs(validation=True), first.eval_episodes,
+                                      lighthouse_goals=first.lighthouse_test_goals)
         for log, result in zip(eval_logs, results):
             log.write({"step": step, "wall_time": round(time.time() - start_time, 2), **result})
         return results

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from coopnav_advisor import checkpoint
 from coopnav_advisor.grid import make_batched
-from coopnav_advisor.grid.lighthouse import expert_mean_episode_length
+from coopnav_advisor.grid.lighthouse import TEST_GOALS, expert_mean_episode_length, released_test_goals
 from coopnav_advisor.ppo.config import TrainConfig
 from coopnav_advisor.ppo.demos import DemoStreams, demo_update, run_demos
 from coopnav_advisor.ppo.gail import Discriminator, RunningMeanStd, gail_update
@@ -77,11 +77,15 @@ def near_optimal(state: dict[str, Any], lengths: list, step: int, interval: int,
     return state["filled"] and float(np.mean(state["memory"])) < optimal * (1 + EARLY_STOP_TOLERANCE)
 
 
-def validation_goals(task: str, episodes: int) -> np.ndarray | None:
-    """The validation episodes' goals: balanced (each corner / good door equally often) to cut the
-    evaluation's variance; None for the crossings (random layouts from the validation seeds)."""
+def validation_goals(task: str, episodes: int, lighthouse_goals: str = "released") -> np.ndarray | None:
+    """The validation episodes' goals. Lighthouse: the released test set's corners
+    (``lighthouse_goals="released"``, ``grid.lighthouse.released_test_goals``) or each corner
+    equally often ("balanced"). PoisonedDoors: each good door equally often (its rewards do not
+    depend on the door). None for the crossings (random layouts from the validation seeds)."""
     if task == "lighthouse":
-        return np.arange(episodes) % 4
+        if lighthouse_goals not in TEST_GOALS:
+            raise ValueError(f"lighthouse_goals must be one of {', '.join(TEST_GOALS)}, got {lighthouse_goals!r}")
+        return released_test_goals(episodes) if lighthouse_goals == "released" else np.arange(episodes) % 4
     if task == "poisoned_doors":
         return 1 + np.arange(episodes) % 3
     return None
@@ -90,9 +94,9 @@ def validation_goals(task: str, episodes: int) -> np.ndarray | None:
 @torch.no_grad()
 def evaluate(
     model: nn.Module, task: str, env_kwargs: dict, episodes: int, seed: int = VALIDATION_SEED,
-    deterministic: bool = False,
+    deterministic: bool = False, lighthouse_goals: str = "released",
 ) -> dict[str, float]:
-    """Run ``episodes`` episodes of the main policy (one per parallel env, goals balanced).
+    """Run ``episodes`` episodes of the main policy (one per parallel env, goals from ``validation_goals``).
 
     The episodes and the policy's samples depend on ``seed`` only: evaluation draws from its own
     generators and never touches the training's random streams. ``success_rate`` is the fraction
@@ -101,7 +105,7 @@ def evaluate(
     """
     env = make_batched(task, episodes, seed=seed, **env_kwargs)
     generator = torch.Generator().manual_seed(seed)
-    obs = torch.from_numpy(env.reset(goals=validation_goals(task, episodes)))
+    obs = torch.from_numpy(env.reset(goals=validation_goals(task, episodes, lighthouse_goals)))
     state = model.initial_state(episodes)
     starts = torch.ones(episodes, dtype=torch.bool)
     alive = np.ones(episodes, dtype=bool)
@@ -196,7 +200,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
       models start every episode from a learned state (``start_state`` = "learned", the released
       code's) or from zeros.
     - Evaluation every ``eval_every`` steps and at the end, on ``eval_episodes`` fixed validation
-      episodes (``VALIDATION_SEED``; crossing layouts from the validation half of the seed range).
+      episodes (``VALIDATION_SEED``; crossing layouts from the validation half of the seed range;
+      Lighthouse goals those of the released test set, ``lighthouse_test_goals``).
 
     Outputs in ``out_dir/name`` (``coopnav_advisor.runs``): ``config.json``, ``metrics.csv`` (one row
     per update), ``eval.csv``, ``checkpoints/last.pt`` (written at every evaluation: what
@@ -258,7 +263,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
 
     def run_eval(step: int) -> dict[str, float]:
         model.eval()
-        result = evaluate(model, cfg.task, cfg.env_kwargs(validation=True), cfg.eval_episodes)
+        result = evaluate(model, cfg.task, cfg.env_kwargs(validation=True), cfg.eval_episodes,
+                          lighthouse_goals=cfg.lighthouse_test_goals)
         model.train()
         eval_log.write({"step": step, "wall_time": round(time.time() - start_time, 2), **result})
         return result
