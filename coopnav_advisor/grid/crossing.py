@@ -99,8 +99,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from coopnav_advisor.grid.released_expert import ReleasedExpert
-
 __all__ = [
     "CROSSING_TASKS",
     "BatchedCrossing",
@@ -362,7 +360,7 @@ class BatchedCrossing:
         for env in self.envs:
             env.gen_obs = _no_obs  # MiniGrid's own view is never needed
         self._dist: list[np.ndarray | None] = [None] * n
-        self._released: list[ReleasedExpert | None] = [None] * n
+        self._released: list[Any] = [None] * n  # released_expert.ReleasedExpert per env, made lazily
         self._expert_cache: np.ndarray | None = None
         #: per env, the MiniGrid seed of the current layout
         self.layout_seed = np.full(n, -1, dtype=np.int64)
@@ -512,6 +510,8 @@ class BatchedCrossing:
     def _shortest_path_action(self, i: int, x: int, y: int, d: int) -> int:
         if self.expert == "released":
             if self._released[i] is None:
+                from coopnav_advisor.grid.released_expert import ReleasedExpert  # it reads this module's codes
+
                 self._released[i] = ReleasedExpert(self._types[i])
             action = self._released[i].action(x, y, d)
             if action is not None:

@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from coopnav_advisor.grid.crossing import _DIR, _EMPTY_CODE, _GOAL, FORWARD, LEFT, RIGHT
+
 __all__ = ["ReleasedExpert"]
 
-_EMPTY, _GOAL = 1, 8  # MiniGrid's cell type codes
+_EMPTY = _EMPTY_CODE[0]
 _OFFSETS = ((-1, 0, 0), (0, -1, 0), (0, 0, -1), (1, 0, 0), (0, 1, 0), (0, 0, 1))
-_DIR_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))
-LEFT, RIGHT, FORWARD = 0, 1, 2
 
 
 def _edge_action(s: tuple[int, int, int], t: tuple[int, int, int]) -> int | None:
@@ -43,7 +43,7 @@ def _edge_action(s: tuple[int, int, int], t: tuple[int, int, int]) -> int | None
         return RIGHT
     if turn == 3:
         return LEFT
-    return FORWARD if _DIR_VEC[s[2]] == (dx, dy) else None
+    return FORWARD if _DIR[s[2]] == (dx, dy) else None
 
 
 class ReleasedExpert:
