@@ -23,6 +23,13 @@ NUMERIC = ["teacher_forcing", "mean_reward", "mean_episode_length", "episodes", 
            "entropy", "il_loss", "aux_loss", "advisor_weight_mean", "clip", "lr"]
 
 
+#: Whole-run comparisons turn the clip decay off. A stage's last update runs at clip 0, where the
+#: surrogate min(r A, clip(r, 1, 1) A) has its kink at the ratio r = 1 that every sample starts at;
+#: float rounding then decides per sample whether its gradient flows, and two runs that differ by
+#: rounding alone (the single run's and the population's matrix products) part there by ~1e-3.
+NO_CLIP_KINK = dict(clip_decay=False)
+
+
 def _cfg(tmp_path, name, **kw) -> TrainConfig:
     base = dict(task="poisoned_doors", method="advisor", total_steps=8000, eval_every=4000, eval_episodes=60,
                 out_dir=str(tmp_path), name=name, progress=False, lr=3e-3)
@@ -53,8 +60,8 @@ def _assert_same_run(a, b, atol=1e-4):
 
 @pytest.mark.parametrize("method", ["advisor", "bc_then_ppo"])
 def test_a_population_of_one_is_the_single_run(tmp_path, method):
-    train(_cfg(tmp_path, "single", method=method, stage_split=0.4))
-    summary = train_population([_cfg(tmp_path, "population", method=method, stage_split=0.4)])[0]
+    train(_cfg(tmp_path, "single", method=method, stage_split=0.4, **NO_CLIP_KINK))
+    summary = train_population([_cfg(tmp_path, "population", method=method, stage_split=0.4, **NO_CLIP_KINK)])[0]
     _assert_same_run(tmp_path / "single", tmp_path / "population")
     assert summary["population"] == 1 and summary["steps"] == 8000
     # the resume point has the single run's format: same keys, same optimiser layout, same counters
@@ -70,15 +77,13 @@ def test_a_population_of_one_is_the_single_run(tmp_path, method):
 
 
 def test_a_minigrid_population_of_one_is_the_single_run(tmp_path):
-    # no clip decay: a stage's last update runs at clip 0, where the surrogate's kink at ratio 1
-    # lets float rounding pick either branch, and the two runs part by more than rounding.
-    # A large Adam eps: with 1e-8, Adam's step lr * m / sqrt(v) turns a gradient component that
-    # is zero up to rounding into a step of lr times its (random) sign, so the two runs' weights
+    # NO_CLIP_KINK, and a large Adam eps: with 1e-8, Adam's step lr * m / sqrt(v) turns a gradient
+    # component that is zero up to rounding into a step of lr times its (random) sign, so the two runs' weights
     # part by ~lr after one update and a sampled action soon flips (it did, one update in, with the
     # released crossing expert's labels). With eps 1e-3 such components move by ~lr * g / eps and
     # these three updates agree to rounding; over longer runs a flip still comes (by 16k steps).
     kw = dict(task="lc_once_switch", method="dagger_then_advisor", total_steps=6000, eval_every=0, eval_episodes=20,
-              clip_decay=False, adam_eps=1e-3)
+              adam_eps=1e-3, **NO_CLIP_KINK)
     train(_cfg(tmp_path, "single", **kw))
     train_population([_cfg(tmp_path, "population", **kw)])
     _assert_same_run(tmp_path / "single", tmp_path / "population")
@@ -179,7 +184,7 @@ def test_draws_switch_stages_at_their_own_steps(tmp_path):
 def test_a_killed_population_resumes_like_single_runs(tmp_path, monkeypatch):
     """Killed after its second resume point, the population resumes; a copy of one draw's run
     directory resumed as a single run ends where that draw ends."""
-    cfgs = [_cfg(tmp_path, f"d{k}", seed=k, lr=lr, eval_every=4000) for k, lr in enumerate((1e-3, 5e-3))]
+    cfgs = [_cfg(tmp_path, f"d{k}", seed=k, lr=lr, eval_every=4000, **NO_CLIP_KINK) for k, lr in enumerate((1e-3, 5e-3))]
     real = kill_at_call(monkeypatch, population_module, "population_update", 3)
     with pytest.raises(KeyboardInterrupt):
         train_population(cfgs)
@@ -194,7 +199,7 @@ def test_a_killed_population_resumes_like_single_runs(tmp_path, monkeypatch):
     assert [s["steps"] for s in summaries] == [8000, 8000]
     steps = [int(r["step"]) for r in _rows(tmp_path / "d0" / "metrics.csv")]
     assert steps == [2000, 4000, 6000, 8000]  # rows after the resume point were dropped, none twice
-    train(_cfg(tmp_path / "copy", "d0", seed=0, lr=1e-3, eval_every=4000), resume=True)
+    train(_cfg(tmp_path / "copy", "d0", seed=0, lr=1e-3, eval_every=4000, **NO_CLIP_KINK), resume=True)
     _assert_same_run(tmp_path / "copy" / "d0", tmp_path / "d0")
 
 
