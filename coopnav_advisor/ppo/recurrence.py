@@ -19,12 +19,19 @@ the gates it needs, and the backward loop is a dozen small tensor ops per step w
 ``W_hh``'s gradient is one matrix product over all steps. ``tests/test_minigrid_ppo.py`` and
 ``tests/test_recurrence.py`` check values and gradients against ``nn.LSTM`` and
 ``torch.autograd.gradcheck``.
+
+Both loops, forward and backward, also exist compiled (``coopnav_advisor.ppo.kernels``): one
+matrix product and one or two fused passes per step. They run whenever they are available and
+the inputs are contiguous float32 or float64 CPU tensors; the Python loops below are the reference
+they are tested against (``tests/test_recurrence_kernels.py``) and the fallback.
 """
 
 from __future__ import annotations
 
 import torch
 from torch.autograd.function import once_differentiable
+
+from coopnav_advisor.ppo import kernels
 
 __all__ = ["masked_lstm", "lstm_cell", "reset_state", "masked_gru"]
 
@@ -81,10 +88,27 @@ def reset_state(state: torch.Tensor, starts: torch.Tensor, start: torch.Tensor |
     return state * keep + both * (1.0 - keep)
 
 
+def _kernels(*tensors: torch.Tensor | None):
+    """The compiled loops (``ppo.kernels``) if they are available and take these tensors (one
+    float dtype, contiguous, on the CPU), else None: the Python loops run."""
+    given = [t for t in tensors if t is not None]
+    if given[0].dtype not in (torch.float32, torch.float64) or any(
+            t.dtype != given[0].dtype or not t.is_contiguous() or t.device.type != "cpu" for t in given):
+        return None
+    return kernels.compiled()
+
+
 class _MaskedLSTM(torch.autograd.Function):
     @staticmethod
     def forward(ctx, xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
                 weight_hh: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
+        ctx.has_start = start is not None
+        ctx.compiled = _kernels(xw, h0, c0, keep, weight_hh, start)
+        if ctx.compiled is not None:
+            out, c, h_prev, c_prev, gates, tanh_c = ctx.compiled.lstm_forward(xw, h0, c0, keep, weight_hh, start)
+            ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
+            ctx.mark_non_differentiable(c)
+            return out, c
         T, H = xw.shape[0], weight_hh.shape[-1]
         state_shape = (T, *xw.shape[1:-1], H)
         h_prev = xw.new_empty(state_shape)  # the state each step starts from (after its reset)
@@ -107,7 +131,6 @@ class _MaskedLSTM(torch.autograd.Function):
                 c = torch.addcmul(start_part[t], c, keep[t], out=c_prev[t])
             h, c = lstm_cell(xw[t], h, c, weight_hh, gates_out=gates[t], tanh_c_out=tanh_c[t],
                              weight_hh_t=weight_hh_t, h_out=out[t])
-        ctx.has_start = start is not None
         ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
         ctx.mark_non_differentiable(c)
         return out, c  # the last cell state: what a following batch of the same streams starts from
@@ -118,6 +141,11 @@ class _MaskedLSTM(torch.autograd.Function):
         h_prev, c_prev, gates, tanh_c, keep, weight_hh = ctx.saved_tensors
         T, H = h_prev.shape[0], h_prev.shape[-1]
         batched = weight_hh.dim() == 3
+        if ctx.compiled is not None:
+            grad_gates, dh_next, dc_next, grad_entering = ctx.compiled.lstm_backward(
+                grad_out.contiguous(), c_prev, gates, tanh_c, keep, weight_hh, ctx.has_start)
+            return (grad_gates, dh_next, dc_next, None,
+                    *_lstm_parameter_grads(grad_gates, h_prev, keep, grad_entering if ctx.has_start else None))
         grad_gates = torch.empty_like(gates)
         grad_ifg = grad_gates[..., : 3 * H].unflatten(-1, (3, H))
         grad_o = grad_gates[..., 3 * H :]
@@ -148,17 +176,24 @@ class _MaskedLSTM(torch.autograd.Function):
                 # the reset at step t cuts the gradient flowing to the previous step
                 dh_next = dh_entering * keep[t]
                 dc_next = dc_entering * keep[t]
-        if batched:  # per draw: (4H, T*B) @ (T*B, H)
-            K = weight_hh.shape[0]
-            gg_k = grad_gates.transpose(0, 1).reshape(K, -1, 4 * H)
-            grad_weight_hh = gg_k.transpose(1, 2) @ h_prev.transpose(0, 1).reshape(K, -1, H)
-        else:
-            grad_weight_hh = grad_gates.reshape(-1, 4 * H).t() @ h_prev.reshape(-1, H)
-        grad_start = None
-        if grad_entering is not None:  # summed over the steps and envs where an episode starts
-            grad_start = ((1.0 - keep) * grad_entering).sum(0)
-            grad_start = grad_start.sum(-2)  # over the envs: (H,) or (K, H)
-        return grad_gates, dh_next, dc_next, None, grad_weight_hh, grad_start
+        return grad_gates, dh_next, dc_next, None, *_lstm_parameter_grads(grad_gates, h_prev, keep, grad_entering)
+
+
+def _lstm_parameter_grads(grad_gates: torch.Tensor, h_prev: torch.Tensor, keep: torch.Tensor,
+                          grad_entering: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``W_hh``'s gradient, one product over all steps, and the learned start state's."""
+    H = h_prev.shape[-1]
+    if grad_gates.dim() == 4:  # per draw: (4H, T*B) @ (T*B, H)
+        K = grad_gates.shape[1]
+        gg_k = grad_gates.transpose(0, 1).reshape(K, -1, 4 * H)
+        grad_weight_hh = gg_k.transpose(1, 2) @ h_prev.transpose(0, 1).reshape(K, -1, H)
+    else:
+        grad_weight_hh = grad_gates.reshape(-1, 4 * H).t() @ h_prev.reshape(-1, H)
+    grad_start = None
+    if grad_entering is not None:  # summed over the steps and envs where an episode starts
+        grad_start = ((1.0 - keep) * grad_entering).sum(0)
+        grad_start = grad_start.sum(-2)  # over the envs: (H,) or (K, H)
+    return grad_weight_hh, grad_start
 
 
 def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
@@ -191,7 +226,8 @@ def masked_lstm(xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torc
     if start is not None and start.shape != weight_hh.shape[:-2] + (H,):
         raise ValueError(f"start must be {'(K, H)' if batched else '(H,)'} = {(*weight_hh.shape[:-2], H)}; "
                          f"got {tuple(start.shape)}")
-    out, c_last = _MaskedLSTM.apply(xw, h0.contiguous(), c0.contiguous(), keep, weight_hh, start)
+    contiguous = lambda x: None if x is None else x.contiguous()  # noqa: E731  (the compiled loops' layout)
+    out, c_last = _MaskedLSTM.apply(*map(contiguous, (xw, h0, c0, keep, weight_hh, start)))
     return (out, c_last) if return_cell else out
 
 
@@ -201,6 +237,11 @@ class _MaskedGRU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, gi: torch.Tensor, h0: torch.Tensor, keep: torch.Tensor, weight_hh: torch.Tensor,
                 bias_hh: torch.Tensor) -> torch.Tensor:
+        ctx.compiled = _kernels(gi, h0, keep, weight_hh, bias_hh)
+        if ctx.compiled is not None:
+            out, entering, gates, hidden_n = ctx.compiled.gru_forward(gi, h0, keep, weight_hh, bias_hh)
+            ctx.save_for_backward(entering, gates, hidden_n, keep, weight_hh)
+            return out
         T, B, three_h = gi.shape
         H = three_h // 3
         entering = gi.new_empty(T, B, H)  # the state each step starts from (after its reset)
@@ -225,6 +266,11 @@ class _MaskedGRU(torch.autograd.Function):
     def backward(ctx, grad_out: torch.Tensor):
         entering, gates, hidden_n, keep, weight_hh = ctx.saved_tensors
         T, B, H = entering.shape
+        if ctx.compiled is not None:
+            grad_gi, grad_gh, dh_next = ctx.compiled.gru_backward(grad_out.contiguous(), entering, gates, hidden_n,
+                                                                  keep, weight_hh)
+            flat = grad_gh.reshape(T * B, 3 * H)
+            return grad_gi, dh_next, None, flat.t() @ entering.reshape(T * B, H), flat.sum(0)
         r, z, n = gates.split(H, dim=-1)
         # every step's local derivatives at once
         dn_pre_coef = (1.0 - z) * (1.0 - n * n)  # dh -> d(n's pre-activation)
@@ -262,4 +308,4 @@ def masked_gru(gi: torch.Tensor, h0: torch.Tensor, keep: torch.Tensor, weight_hh
     if h0.shape != (B, H) or keep.shape != (T, B, 1):
         raise ValueError(f"h0 must be (B, H) = {(B, H)} and keep (T, B, 1) = {(T, B, 1)}; got {tuple(h0.shape)} and "
                          f"{tuple(keep.shape)}")
-    return _MaskedGRU.apply(gi, h0.contiguous(), keep, weight_hh, bias_hh)
+    return _MaskedGRU.apply(*(x.contiguous() for x in (gi, h0, keep, weight_hh, bias_hh)))

@@ -1,0 +1,348 @@
+// Fused CPU loops for the recurrences of coopnav_advisor/ppo/recurrence.py (see kernels.py).
+//
+// The Python loops there run about a dozen small tensor operations per time step, and on the
+// batches of a PPO minibatch (10-40 rows of 128-256 units) each operation costs more in dispatch
+// and memory allocation than in arithmetic. Here each step is one ATen matrix product and one or
+// two passes over the rows that compute every elementwise term at once, vectorised with ATen's
+// own Vectorized<T> (the same SLEEF exp and tanh that torch.sigmoid and torch.tanh use).
+//
+// The equations, the tensors saved for the backward pass and their layouts are those of the
+// Python loops, which stay the reference: tests/test_recurrence_kernels.py holds the two equal
+// to float rounding, and gradcheck runs these loops in double precision.
+//
+// Layouts (all contiguous): T steps of N rows. For a population of K LSTMs the N = K x B rows are
+// draw-major and rows [k B, (k + 1) B) use draw k's weights and start state.
+
+#include <torch/extension.h>
+
+#include <ATen/cpu/vec/vec.h>
+
+#include <algorithm>
+#include <vector>
+
+namespace {
+
+using at::Tensor;
+
+template <typename T>
+using Vec = at::vec::Vectorized<T>;
+
+template <typename T>
+inline Vec<T> sigmoid(const Vec<T>& x) {
+  const Vec<T> one(T(1));
+  return one / (one + x.neg().exp());
+}
+
+// f(j, count) over the H units of a row in vector-sized chunks; the last may be partial.
+template <typename T, typename F>
+inline void for_chunks(int64_t H, const F& f) {
+  constexpr int64_t width = Vec<T>::size();
+  for (int64_t j = 0; j < H; j += width) f(j, static_cast<int>(std::min(width, H - j)));
+}
+
+// out (N, G) += a (N, H) @ weight^T, weight (G, H) or, batched, (K, G, H) with a and out
+// (K, B, .); weight_t is weight transposed (contiguous when batched).
+void add_product(Tensor& out, const Tensor& a, const Tensor& weight_t) {
+  if (weight_t.dim() == 3) {
+    at::baddbmm_out(out, out, a, weight_t);
+  } else {
+    at::addmm_out(out, out, a, weight_t);
+  }
+}
+
+// out = a @ weight, weight (G, H) or (K, G, H): the gradient reaching the state from the gates.
+void product(Tensor& out, const Tensor& a, const Tensor& weight) {
+  if (weight.dim() == 3) {
+    at::bmm_out(out, a, weight);
+  } else {
+    at::mm_out(out, a, weight);
+  }
+}
+
+// Views of step t of a (T, ...) tensor, reshaped for the step's product: (N, X) or (K, B, X).
+Tensor step_view(const Tensor& x, int64_t t, int64_t K, int64_t B) {
+  Tensor s = x.select(0, t);
+  return K > 0 ? s.view({K, B, -1}) : s.view({B, -1});
+}
+
+// ---- LSTM ----------------------------------------------------------------------------------
+// Gates in nn.LSTM's order i, f, g, o. Forward saves, per step: the entering state (after the
+// reset) h_prev and c_prev, the activated gates, tanh(c); and returns the outputs h and the last c.
+
+template <typename T>
+void lstm_forward_impl(const Tensor& xw, const Tensor& h0, const Tensor& c0, const Tensor& keep,
+                       const Tensor& weight_hh, const c10::optional<Tensor>& start, Tensor& out,
+                       Tensor& c_last, Tensor& h_prev, Tensor& c_prev, Tensor& gates, Tensor& tanh_c) {
+  const int64_t steps = xw.size(0), H = weight_hh.size(-1);
+  const int64_t N = h0.numel() / H;
+  const bool batched = weight_hh.dim() == 3;
+  const int64_t K = batched ? weight_hh.size(0) : 0, B = batched ? N / K : N;
+  const Tensor weight_t = batched ? weight_hh.transpose(1, 2).contiguous() : weight_hh.t();
+  const T* start_p = start.has_value() ? start->data_ptr<T>() : nullptr;
+  const T* keep_p = keep.data_ptr<T>();
+  T* h_prev_p = h_prev.data_ptr<T>();
+  T* c_prev_p = c_prev.data_ptr<T>();
+  T* gates_p = gates.data_ptr<T>();
+  T* tanh_c_p = tanh_c.data_ptr<T>();
+  T* out_p = out.data_ptr<T>();
+  T* c_p = c_last.data_ptr<T>();  // the running cell state; after the last step, the last c
+  const T* h_src = h0.data_ptr<T>();
+  std::copy(c0.data_ptr<T>(), c0.data_ptr<T>() + N * H, c_p);
+  gates.copy_(xw);  // each step's product then accumulates in place: no copy per step
+  for (int64_t t = 0; t < steps; ++t) {
+    T* hp = h_prev_p + t * N * H;
+    T* cp = c_prev_p + t * N * H;
+    // the reset: entering = start x (1 - keep) + state x keep
+    for (int64_t n = 0; n < N; ++n) {
+      const Vec<T> k(keep_p[t * N + n]), away(T(1) - keep_p[t * N + n]);
+      const T* s = start_p ? start_p + (n / B) * H : nullptr;
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        Vec<T> h = Vec<T>::loadu(h_src + n * H + j, count) * k;
+        Vec<T> c = Vec<T>::loadu(c_p + n * H + j, count) * k;
+        if (s) {
+          const Vec<T> part = Vec<T>::loadu(s + j, count) * away;
+          h = h + part;
+          c = c + part;
+        }
+        h.store(hp + n * H + j, count);
+        c.store(cp + n * H + j, count);
+      });
+    }
+    Tensor g = step_view(gates, t, K, B);
+    add_product(g, step_view(h_prev, t, K, B), weight_t);
+    T* gp = gates_p + t * N * 4 * H;
+    T* tc = tanh_c_p + t * N * H;
+    T* op = out_p + t * N * H;
+    for (int64_t n = 0; n < N; ++n) {
+      T* row = gp + n * 4 * H;
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        const Vec<T> i = sigmoid(Vec<T>::loadu(row + j, count));
+        const Vec<T> f = sigmoid(Vec<T>::loadu(row + H + j, count));
+        const Vec<T> gg = Vec<T>::loadu(row + 2 * H + j, count).tanh();
+        const Vec<T> o = sigmoid(Vec<T>::loadu(row + 3 * H + j, count));
+        i.store(row + j, count);
+        f.store(row + H + j, count);
+        gg.store(row + 2 * H + j, count);
+        o.store(row + 3 * H + j, count);
+        const Vec<T> c = f * Vec<T>::loadu(cp + n * H + j, count) + i * gg;
+        const Vec<T> tanh_of_c = c.tanh();
+        c.store(c_p + n * H + j, count);
+        tanh_of_c.store(tc + n * H + j, count);
+        (o * tanh_of_c).store(op + n * H + j, count);
+      });
+    }
+    h_src = op;
+  }
+}
+
+std::vector<Tensor> lstm_forward(const Tensor& xw, const Tensor& h0, const Tensor& c0, const Tensor& keep,
+                                 const Tensor& weight_hh, const c10::optional<Tensor>& start) {
+  const int64_t H = weight_hh.size(-1);
+  std::vector<int64_t> state_shape = xw.sizes().vec();
+  state_shape.back() = H;
+  Tensor out = at::empty(state_shape, xw.options()), h_prev = at::empty(state_shape, xw.options());
+  Tensor c_prev = at::empty(state_shape, xw.options()), tanh_c = at::empty(state_shape, xw.options());
+  Tensor gates = at::empty_like(xw), c_last = at::empty_like(c0);
+  AT_DISPATCH_FLOATING_TYPES(xw.scalar_type(), "lstm_forward", [&] {
+    lstm_forward_impl<scalar_t>(xw, h0, c0, keep, weight_hh, start, out, c_last, h_prev, c_prev, gates, tanh_c);
+  });
+  return {out, c_last, h_prev, c_prev, gates, tanh_c};
+}
+
+// Backward through the steps, last to first. Returns the gradients of the gates' pre-activations
+// (T, N, 4H), of h0 and c0 (N, H), and, if with_entering, of every step's entering state
+// (h and c summed, (T, N, H): what the learned start state collects where an episode starts).
+template <typename T>
+void lstm_backward_impl(const Tensor& grad_out, const Tensor& c_prev, const Tensor& gates, const Tensor& tanh_c,
+                        const Tensor& keep, const Tensor& weight_hh, Tensor& grad_gates, Tensor& dh_next,
+                        Tensor& dc_next, Tensor* grad_entering) {
+  const int64_t steps = gates.size(0), H = weight_hh.size(-1);
+  const int64_t N = dh_next.numel() / H;
+  const bool batched = weight_hh.dim() == 3;
+  const int64_t K = batched ? weight_hh.size(0) : 0, B = batched ? N / K : N;
+  Tensor dh_entering = at::empty_like(dh_next), dc_entering = at::empty_like(dc_next);
+  Tensor dh_entering_view = batched ? dh_entering.view({K, B, H}) : dh_entering;
+  const T* go_p = grad_out.data_ptr<T>();
+  const T* cp_p = c_prev.data_ptr<T>();
+  const T* g_p = gates.data_ptr<T>();
+  const T* tc_p = tanh_c.data_ptr<T>();
+  const T* keep_p = keep.data_ptr<T>();
+  T* gg_p = grad_gates.data_ptr<T>();
+  T* dhn = dh_next.data_ptr<T>();
+  T* dcn = dc_next.data_ptr<T>();
+  T* dhe = dh_entering.data_ptr<T>();
+  T* dce = dc_entering.data_ptr<T>();
+  T* ge_p = grad_entering ? grad_entering->data_ptr<T>() : nullptr;
+  const Vec<T> one(T(1));
+  for (int64_t t = steps - 1; t >= 0; --t) {
+    for (int64_t n = 0; n < N; ++n) {
+      const T* row = g_p + (t * N + n) * 4 * H;
+      T* grow = gg_p + (t * N + n) * 4 * H;
+      const int64_t at_ = (t * N + n) * H;
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        const Vec<T> i = Vec<T>::loadu(row + j, count), f = Vec<T>::loadu(row + H + j, count);
+        const Vec<T> gg = Vec<T>::loadu(row + 2 * H + j, count), o = Vec<T>::loadu(row + 3 * H + j, count);
+        const Vec<T> tc = Vec<T>::loadu(tc_p + at_ + j, count);
+        const Vec<T> dh = Vec<T>::loadu(go_p + at_ + j, count) + Vec<T>::loadu(dhn + n * H + j, count);
+        const Vec<T> dc = Vec<T>::loadu(dcn + n * H + j, count) + dh * (o * (one - tc * tc));
+        (dc * (gg * i * (one - i))).store(grow + j, count);
+        (dc * (Vec<T>::loadu(cp_p + at_ + j, count) * f * (one - f))).store(grow + H + j, count);
+        (dc * (i * (one - gg * gg))).store(grow + 2 * H + j, count);
+        (dh * (tc * o * (one - o))).store(grow + 3 * H + j, count);
+        (dc * f).store(dce + n * H + j, count);
+      });
+    }
+    product(dh_entering_view, step_view(grad_gates, t, K, B), weight_hh);
+    for (int64_t n = 0; n < N; ++n) {
+      const Vec<T> k(keep_p[t * N + n]);  // a reset at step t cuts the gradient to step t - 1
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        const Vec<T> dh = Vec<T>::loadu(dhe + n * H + j, count), dc = Vec<T>::loadu(dce + n * H + j, count);
+        if (ge_p) (dh + dc).store(ge_p + (t * N + n) * H + j, count);
+        (dh * k).store(dhn + n * H + j, count);
+        (dc * k).store(dcn + n * H + j, count);
+      });
+    }
+  }
+}
+
+std::vector<Tensor> lstm_backward(const Tensor& grad_out, const Tensor& c_prev, const Tensor& gates,
+                                  const Tensor& tanh_c, const Tensor& keep, const Tensor& weight_hh,
+                                  bool with_entering) {
+  Tensor grad_gates = at::empty_like(gates);
+  Tensor dh_next = at::zeros(c_prev.sizes().slice(1), c_prev.options()), dc_next = at::zeros_like(dh_next);
+  Tensor grad_entering = with_entering ? at::empty_like(c_prev) : Tensor();
+  AT_DISPATCH_FLOATING_TYPES(gates.scalar_type(), "lstm_backward", [&] {
+    lstm_backward_impl<scalar_t>(grad_out, c_prev, gates, tanh_c, keep, weight_hh, grad_gates, dh_next, dc_next,
+                                 with_entering ? &grad_entering : nullptr);
+  });
+  return {grad_gates, dh_next, dc_next, grad_entering};
+}
+
+// ---- GRU -----------------------------------------------------------------------------------
+// nn.GRUCell's equations, gates r, z, n; the state multiplied by keep before each step. Forward
+// saves the entering state, the activated gates and W_hn h + b_hn (what r multiplies).
+
+template <typename T>
+void gru_forward_impl(const Tensor& gi, const Tensor& h0, const Tensor& keep, const Tensor& weight_hh,
+                      const Tensor& bias_hh, Tensor& out, Tensor& entering, Tensor& gates, Tensor& hidden_n) {
+  const int64_t steps = gi.size(0), N = gi.size(1), H = weight_hh.size(1);
+  const Tensor weight_t = weight_hh.t();
+  Tensor gh = at::empty({N, 3 * H}, gi.options());
+  const T* bias = bias_hh.data_ptr<T>();
+  const T* gi_p = gi.data_ptr<T>();
+  const T* keep_p = keep.data_ptr<T>();
+  T* e_p = entering.data_ptr<T>();
+  T* g_p = gates.data_ptr<T>();
+  T* hn_p = hidden_n.data_ptr<T>();
+  T* out_p = out.data_ptr<T>();
+  T* gh_p = gh.data_ptr<T>();
+  const T* h_src = h0.data_ptr<T>();
+  for (int64_t t = 0; t < steps; ++t) {
+    T* ep = e_p + t * N * H;
+    for (int64_t n = 0; n < N; ++n) {
+      const Vec<T> k(keep_p[t * N + n]);
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        (Vec<T>::loadu(h_src + n * H + j, count) * k).store(ep + n * H + j, count);
+      });
+    }
+    at::mm_out(gh, entering.select(0, t), weight_t);  // W_h h; b_h is added below
+    T* op = out_p + t * N * H;
+    for (int64_t n = 0; n < N; ++n) {
+      const T* x = gi_p + (t * N + n) * 3 * H;
+      const T* hrow = gh_p + n * 3 * H;
+      T* grow = g_p + (t * N + n) * 3 * H;
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        const Vec<T> hr = Vec<T>::loadu(hrow + j, count) + Vec<T>::loadu(bias + j, count);
+        const Vec<T> hz = Vec<T>::loadu(hrow + H + j, count) + Vec<T>::loadu(bias + H + j, count);
+        const Vec<T> hn = Vec<T>::loadu(hrow + 2 * H + j, count) + Vec<T>::loadu(bias + 2 * H + j, count);
+        const Vec<T> r = sigmoid(Vec<T>::loadu(x + j, count) + hr);
+        const Vec<T> z = sigmoid(Vec<T>::loadu(x + H + j, count) + hz);
+        const Vec<T> nn = (Vec<T>::loadu(x + 2 * H + j, count) + r * hn).tanh();
+        const Vec<T> h = Vec<T>::loadu(ep + n * H + j, count);
+        r.store(grow + j, count);
+        z.store(grow + H + j, count);
+        nn.store(grow + 2 * H + j, count);
+        hn.store(hn_p + (t * N + n) * H + j, count);
+        (nn + z * (h - nn)).store(op + n * H + j, count);  // (1 - z) n + z h
+      });
+    }
+    h_src = op;
+  }
+}
+
+std::vector<Tensor> gru_forward(const Tensor& gi, const Tensor& h0, const Tensor& keep, const Tensor& weight_hh,
+                                const Tensor& bias_hh) {
+  const int64_t steps = gi.size(0), N = gi.size(1), H = weight_hh.size(1);
+  Tensor out = at::empty({steps, N, H}, gi.options()), entering = at::empty({steps, N, H}, gi.options());
+  Tensor gates = at::empty_like(gi), hidden_n = at::empty({steps, N, H}, gi.options());
+  AT_DISPATCH_FLOATING_TYPES(gi.scalar_type(), "gru_forward", [&] {
+    gru_forward_impl<scalar_t>(gi, h0, keep, weight_hh, bias_hh, out, entering, gates, hidden_n);
+  });
+  return {out, entering, gates, hidden_n};
+}
+
+// Returns the gradients of the input projection gi and of the hidden projection gh (both
+// (T, N, 3H), pre-activation) and of h0.
+template <typename T>
+void gru_backward_impl(const Tensor& grad_out, const Tensor& entering, const Tensor& gates, const Tensor& hidden_n,
+                       const Tensor& keep, const Tensor& weight_hh, Tensor& grad_gi, Tensor& grad_gh,
+                       Tensor& dh_next) {
+  const int64_t steps = gates.size(0), N = gates.size(1), H = weight_hh.size(1);
+  Tensor dh_entering = at::empty({N, H}, gates.options());
+  const T* go_p = grad_out.data_ptr<T>();
+  const T* e_p = entering.data_ptr<T>();
+  const T* g_p = gates.data_ptr<T>();
+  const T* hn_p = hidden_n.data_ptr<T>();
+  const T* keep_p = keep.data_ptr<T>();
+  T* ggi = grad_gi.data_ptr<T>();
+  T* ggh = grad_gh.data_ptr<T>();
+  T* dhn = dh_next.data_ptr<T>();
+  T* dhe = dh_entering.data_ptr<T>();
+  const Vec<T> one(T(1));
+  for (int64_t t = steps - 1; t >= 0; --t) {
+    for (int64_t n = 0; n < N; ++n) {
+      const int64_t row = (t * N + n) * 3 * H, at_ = (t * N + n) * H;
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        const Vec<T> r = Vec<T>::loadu(g_p + row + j, count), z = Vec<T>::loadu(g_p + row + H + j, count);
+        const Vec<T> nn = Vec<T>::loadu(g_p + row + 2 * H + j, count);
+        const Vec<T> dh = Vec<T>::loadu(go_p + at_ + j, count) + Vec<T>::loadu(dhn + n * H + j, count);
+        const Vec<T> dn_pre = dh * ((one - z) * (one - nn * nn));
+        const Vec<T> dr_pre = dn_pre * (Vec<T>::loadu(hn_p + at_ + j, count) * r * (one - r));
+        const Vec<T> dz_pre = dh * ((Vec<T>::loadu(e_p + at_ + j, count) - nn) * z * (one - z));
+        dr_pre.store(ggi + row + j, count);
+        dz_pre.store(ggi + row + H + j, count);
+        dn_pre.store(ggi + row + 2 * H + j, count);
+        dr_pre.store(ggh + row + j, count);
+        dz_pre.store(ggh + row + H + j, count);
+        (dn_pre * r).store(ggh + row + 2 * H + j, count);
+        (dh * z).store(dhe + n * H + j, count);  // the direct path; the product adds the gates' share
+      });
+    }
+    at::addmm_out(dh_entering, dh_entering, grad_gh.select(0, t), weight_hh);
+    for (int64_t n = 0; n < N; ++n) {
+      const Vec<T> k(keep_p[t * N + n]);  // a reset cuts the gradient to the previous step
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        (Vec<T>::loadu(dhe + n * H + j, count) * k).store(dhn + n * H + j, count);
+      });
+    }
+  }
+}
+
+std::vector<Tensor> gru_backward(const Tensor& grad_out, const Tensor& entering, const Tensor& gates,
+                                 const Tensor& hidden_n, const Tensor& keep, const Tensor& weight_hh) {
+  Tensor grad_gi = at::empty_like(gates), grad_gh = at::empty_like(gates);
+  Tensor dh_next = at::zeros({gates.size(1), weight_hh.size(1)}, gates.options());
+  AT_DISPATCH_FLOATING_TYPES(gates.scalar_type(), "gru_backward", [&] {
+    gru_backward_impl<scalar_t>(grad_out, entering, gates, hidden_n, keep, weight_hh, grad_gi, grad_gh, dh_next);
+  });
+  return {grad_gi, grad_gh, dh_next};
+}
+
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("lstm_forward", &lstm_forward, "masked LSTM over T steps: out, c_last, h_prev, c_prev, gates, tanh_c");
+  m.def("lstm_backward", &lstm_backward, "its backward: grad_gates, dh0, dc0, grad_entering");
+  m.def("gru_forward", &gru_forward, "masked GRU over T steps: out, entering, gates, hidden_n");
+  m.def("gru_backward", &gru_backward, "its backward: grad_gi, grad_gh, dh0");
+}
