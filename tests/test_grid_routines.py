@@ -277,6 +277,33 @@ def test_masked_gru_gradients_are_exact():
         recurrence_gru(gi, h0, keep[:, :, 0], weight, bias)
 
 
+@pytest.mark.parametrize("task", ["poisoned_doors", "lc_once_switch"])
+def test_discriminator_encodes_as_a_grucell_over_its_embeddings(task):
+    """PoisonedDoors' two-table input projection (and MiniGrid's dense one) is nn.GRUCell's, values and gradients."""
+    probe = make_batched(task, 1)
+    torch.manual_seed(1)
+    disc = Discriminator(task, probe.observation_size, probe.num_actions)
+    nn.init.normal_(disc.start_state)
+    T, B = 6, 4
+    obs = torch.from_numpy(np.stack([make_batched(task, B, seed=t).reset() for t in range(T)]))
+    actions = torch.randint(0, probe.num_actions, (T, B))
+    starts = torch.rand(T, B) < 0.3
+    h, ref = disc.start_state.expand(B, -1), []
+    for t, x in enumerate(disc.embed(obs, actions)):
+        h = disc.rnn(x, torch.where(starts[t, :, None], 0.0, h))
+        ref.append(h)
+    ref = torch.stack(ref)
+    out = disc.encode(obs, actions, starts)
+    torch.testing.assert_close(out, ref)
+    weights = torch.randn(ref.shape)
+    leaves = [p for p in disc.parameters() if p is not disc.start_state]
+    for g_out, g_ref in zip(torch.autograd.grad((out * weights).sum(), leaves, allow_unused=True),
+                            torch.autograd.grad((ref * weights).sum(), leaves, allow_unused=True)):
+        assert (g_out is None) == (g_ref is None)
+        if g_out is not None:
+            torch.testing.assert_close(g_out, g_ref)
+
+
 def test_gail_reward_is_the_discriminators_logit_over_the_running_return_std():
     torch.manual_seed(0)
     disc = Discriminator("poisoned_doors", 4, 7)

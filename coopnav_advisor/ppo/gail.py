@@ -101,12 +101,28 @@ class Discriminator(nn.Module):
         self.classifier = nn.Sequential(nn.Linear(rnn_size, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
                                         nn.Linear(hidden, 1))
 
+    def embed(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The GRU's input (T, B, obs_dim + action_dim): each step's observation and action embeddings."""
+        o = self.obs_embed(obs + self.offsets).flatten(-4) if self.cells else self.obs_embed(obs)
+        return torch.cat([o, self.action_embed(actions)], dim=-1)
+
+    def gate_inputs(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``W_ih x + b_ih`` (T, B, 3 rnn_size) for the inputs x of ``embed``."""
+        cell = self.rnn
+        if self.cells:
+            return F.linear(self.embed(obs, actions), cell.weight_ih, cell.bias_ih)
+        # PoisonedDoors has 4 observations and 7 actions, and W_ih [e_o; e_a] = W_o e_o + W_a e_a: two
+        # small tables, each step the sum of a row of each, instead of a (T B x 256) @ (256 x 3H) product
+        w_obs, w_action = cell.weight_ih.split([self.obs_embed.embedding_dim, self.action_embed.embedding_dim], 1)
+        by_obs = self.obs_embed.weight @ w_obs.t()
+        by_action = torch.addmm(cell.bias_ih, self.action_embed.weight, w_action.t())
+        return by_obs[obs] + by_action[actions]
+
     def encode(self, obs: torch.Tensor, actions: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
         """GRU outputs (T, B, rnn_size) of a batch of sequences (obs (T, B, ...), actions and starts (T, B))."""
-        o = self.obs_embed(obs + self.offsets).flatten(-4) if self.cells else self.obs_embed(obs)
-        x = torch.cat([o, self.action_embed(actions)], dim=-1)
-        keep = (~starts).to(x.dtype).unsqueeze(-1)
-        return masked_gru(self.rnn, x, self.start_state.expand(x.shape[1], -1), keep)
+        gi = self.gate_inputs(obs, actions)
+        keep = (~starts).to(gi.dtype).unsqueeze(-1)
+        return recurrent_gru(gi, self.start_state.expand(gi.shape[1], -1), keep, self.rnn.weight_hh, self.rnn.bias_hh)
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
         return self.classifier(self.encode(obs, actions, starts)).squeeze(-1)
