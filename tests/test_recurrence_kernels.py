@@ -95,10 +95,10 @@ def test_gru_kernel_gradients_are_exact():
 
 
 def test_inputs_the_kernels_do_not_take_run_the_python_loop():
-    from coopnav_advisor.ppo.recurrence import _kernels
+    from coopnav_advisor.ppo.recurrence import _compiled_for
 
     x = torch.zeros(3, 4)
-    assert _kernels(x, x) is not None
-    assert _kernels(x, x.double()) is None  # mixed dtypes
-    assert _kernels(x.half(), x.half()) is None
-    assert _kernels(x.t(), x) is None  # not contiguous
+    assert _compiled_for(x, x) is not None
+    assert _compiled_for(x, x.double()) is None  # mixed dtypes
+    assert _compiled_for(x.half(), x.half()) is None
+    assert _compiled_for(x.t(), x) is None  # not contiguous

@@ -3,7 +3,7 @@
 ``masked_lstm`` and ``masked_gru`` run a Python loop of a dozen small tensor operations per time
 step; on a PPO minibatch (10-40 rows) each operation costs more in dispatch and allocation than
 in arithmetic. ``recurrence_kernels.cpp`` runs the same equations with one matrix product and one
-or two fused, vectorised passes per step (about 3x faster on this project's 2-core machines; see
+or two fused, vectorised passes per step (about 2x faster on this project's 2-core machines; see
 ``benchmarks/recurrence_speed.py``). The Python loops stay as the reference and the fallback.
 
 The extension is compiled with ``torch.utils.cpp_extension`` the first time a recurrence runs

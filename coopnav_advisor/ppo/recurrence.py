@@ -88,7 +88,7 @@ def reset_state(state: torch.Tensor, starts: torch.Tensor, start: torch.Tensor |
     return state * keep + both * (1.0 - keep)
 
 
-def _kernels(*tensors: torch.Tensor | None):
+def _compiled_for(*tensors: torch.Tensor | None):
     """The compiled loops (``ppo.kernels``) if they are available and take these tensors (one
     float dtype, contiguous, on the CPU), else None: the Python loops run."""
     given = [t for t in tensors if t is not None]
@@ -103,7 +103,7 @@ class _MaskedLSTM(torch.autograd.Function):
     def forward(ctx, xw: torch.Tensor, h0: torch.Tensor, c0: torch.Tensor, keep: torch.Tensor,
                 weight_hh: torch.Tensor, start: torch.Tensor | None) -> torch.Tensor:
         ctx.has_start = start is not None
-        ctx.compiled = _kernels(xw, h0, c0, keep, weight_hh, start)
+        ctx.compiled = _compiled_for(xw, h0, c0, keep, weight_hh, start)
         if ctx.compiled is not None:
             out, c, h_prev, c_prev, gates, tanh_c = ctx.compiled.lstm_forward(xw, h0, c0, keep, weight_hh, start)
             ctx.save_for_backward(h_prev, c_prev, gates, tanh_c, keep, weight_hh)
@@ -237,7 +237,7 @@ class _MaskedGRU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, gi: torch.Tensor, h0: torch.Tensor, keep: torch.Tensor, weight_hh: torch.Tensor,
                 bias_hh: torch.Tensor) -> torch.Tensor:
-        ctx.compiled = _kernels(gi, h0, keep, weight_hh, bias_hh)
+        ctx.compiled = _compiled_for(gi, h0, keep, weight_hh, bias_hh)
         if ctx.compiled is not None:
             out, entering, gates, hidden_n = ctx.compiled.gru_forward(gi, h0, keep, weight_hh, bias_hh)
             ctx.save_for_backward(entering, gates, hidden_n, keep, weight_hh)
@@ -269,8 +269,7 @@ class _MaskedGRU(torch.autograd.Function):
         if ctx.compiled is not None:
             grad_gi, grad_gh, dh_next = ctx.compiled.gru_backward(grad_out.contiguous(), entering, gates, hidden_n,
                                                                   keep, weight_hh)
-            flat = grad_gh.reshape(T * B, 3 * H)
-            return grad_gi, dh_next, None, flat.t() @ entering.reshape(T * B, H), flat.sum(0)
+            return grad_gi, dh_next, None, *_gru_parameter_grads(grad_gh, entering)
         r, z, n = gates.split(H, dim=-1)
         # every step's local derivatives at once
         dn_pre_coef = (1.0 - z) * (1.0 - n * n)  # dh -> d(n's pre-activation)
@@ -288,9 +287,13 @@ class _MaskedGRU(torch.autograd.Function):
             torch.mul(dn_pre, r[t], out=grad_gh[t, :, 2 * H:])
             dh_entering = torch.addcmul(grad_gh[t] @ weight_hh, dh, z[t])
             dh_next = dh_entering * keep[t]  # a reset cuts the gradient to the previous step
-        flat = grad_gh.reshape(T * B, 3 * H)
-        grad_weight_hh = flat.t() @ entering.reshape(T * B, H)
-        return grad_gi, dh_next, None, grad_weight_hh, flat.sum(0)
+        return grad_gi, dh_next, None, *_gru_parameter_grads(grad_gh, entering)
+
+
+def _gru_parameter_grads(grad_gh: torch.Tensor, entering: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``W_hh``'s and ``b_hh``'s gradients from every step's hidden-projection gradient, one product."""
+    flat = grad_gh.reshape(-1, grad_gh.shape[-1])
+    return flat.t() @ entering.reshape(-1, entering.shape[-1]), flat.sum(0)
 
 
 def masked_gru(gi: torch.Tensor, h0: torch.Tensor, keep: torch.Tensor, weight_hh: torch.Tensor,
