@@ -66,9 +66,21 @@ def build() -> ModuleType:
     lock = build_dir / "lock"
     if lock.exists() and time.time() - lock.stat().st_mtime > _STALE_LOCK_SECONDS:
         lock.unlink(missing_ok=True)
+    _put_ninja_on_path()
     print("coopnav_advisor: compiling the recurrence kernels (once per machine, about a minute)",
           file=sys.stderr, flush=True)
     return cpp_extension.load(name=name, sources=[str(SOURCE)], extra_cflags=_FLAGS, verbose=False)
+
+
+def _put_ninja_on_path() -> None:
+    """torch looks for ``ninja`` on PATH; the pip package's lies beside this interpreter, which
+    is not on PATH when the venv is used without being activated."""
+    try:
+        import ninja
+    except ImportError:
+        return  # a ninja of the system's, if any
+    if ninja.BIN_DIR not in os.environ.get("PATH", "").split(os.pathsep):
+        os.environ["PATH"] = ninja.BIN_DIR + os.pathsep + os.environ.get("PATH", "")
 
 
 @functools.lru_cache(maxsize=1)
