@@ -296,10 +296,10 @@ def test_discriminator_encodes_as_a_grucell_over_its_embeddings(task):
     out = disc.encode(obs, actions, starts)
     torch.testing.assert_close(out, ref)
     weights = torch.randn(ref.shape)
-    leaves = [p for p in disc.parameters() if p is not disc.start_state]
+    leaves = list(disc.parameters())
     for g_out, g_ref in zip(torch.autograd.grad((out * weights).sum(), leaves, allow_unused=True),
                             torch.autograd.grad((ref * weights).sum(), leaves, allow_unused=True)):
-        assert (g_out is None) == (g_ref is None)
+        assert (g_out is None) == (g_ref is None)  # the classifier takes no part in encode
         if g_out is not None:
             torch.testing.assert_close(g_out, g_ref)
 

@@ -6,11 +6,38 @@ so their absence fails this file instead of skipping it.
 
 from __future__ import annotations
 
+import collections
+import contextlib
+
 import pytest
 import torch
 
 from coopnav_advisor.ppo import kernels
 from coopnav_advisor.ppo.recurrence import masked_gru, masked_lstm
+
+
+class _CountingKernels:
+    """The compiled module, counting the calls of each of its functions."""
+
+    def __init__(self, module):
+        self.module, self.calls = module, collections.Counter()
+
+    def __getattr__(self, name):
+        function = getattr(self.module, name)
+
+        def counted(*args):
+            self.calls[name] += 1
+            return function(*args)
+
+        return counted
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    """Counts of the compiled functions called during the test (python_loops() still turns them off)."""
+    counting = _CountingKernels(kernels.build())
+    monkeypatch.setattr(kernels, "compiled", lambda: None if kernels._forced_off else counting)
+    return counting.calls
 
 
 def test_the_kernels_build_and_are_used():
@@ -48,18 +75,23 @@ def _lstm_run(args, python: bool):
 
 @pytest.mark.parametrize("lead,H,start", [((7,), 16, True), ((7,), 16, False), ((3, 5), 16, True),
                                           ((4,), 13, True)])  # 13: a partial vector at each row's end
-def test_lstm_kernel_matches_the_python_loop(lead, H, start):
+def test_lstm_kernel_matches_the_python_loop(lead, H, start, calls):
     args = _lstm_inputs(40, lead, H, torch.float32, seed=1, start=start)
-    compiled, python = _lstm_run(args, python=False), _lstm_run(args, python=True)
+    compiled = _lstm_run(args, python=False)
+    assert calls == {"lstm_forward": 1, "lstm_backward": 1}
+    python = _lstm_run(args, python=True)
+    assert calls == {"lstm_forward": 1, "lstm_backward": 1}  # the reference ran the Python loops
     assert len(compiled) == (7 if start else 6)
     for a, b in zip(compiled, python):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
 
-def test_lstm_kernel_gradients_are_exact():
+@pytest.mark.parametrize("python", [False, True])
+def test_lstm_gradients_are_exact_on_both_paths(python, calls):
     args = _lstm_inputs(6, (2, 3), 5, torch.double, seed=2)
-    assert kernels.compiled() is not None
-    assert torch.autograd.gradcheck(lambda *a: masked_lstm(*a[:5], start=a[5]), args)
+    with kernels.python_loops() if python else contextlib.nullcontext():
+        assert torch.autograd.gradcheck(lambda *a: masked_lstm(*a[:5], start=a[5]), args)
+    assert (calls["lstm_backward"] > 0) != python
 
 
 def _gru_inputs(T, B, H, dtype, seed):
@@ -82,16 +114,22 @@ def _gru_run(args, python: bool):
 
 
 @pytest.mark.parametrize("H", [16, 11])
-def test_gru_kernel_matches_the_python_loop(H):
+def test_gru_kernel_matches_the_python_loop(H, calls):
     args = _gru_inputs(30, 6, H, torch.float32, seed=3)
-    for a, b in zip(_gru_run(args, python=False), _gru_run(args, python=True)):
+    compiled = _gru_run(args, python=False)
+    assert calls == {"gru_forward": 1, "gru_backward": 1}
+    python = _gru_run(args, python=True)
+    assert calls == {"gru_forward": 1, "gru_backward": 1}
+    for a, b in zip(compiled, python):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
 
-def test_gru_kernel_gradients_are_exact():
+@pytest.mark.parametrize("python", [False, True])
+def test_gru_gradients_are_exact_on_both_paths(python, calls):
     args = _gru_inputs(6, 3, 5, torch.double, seed=4)
-    assert kernels.compiled() is not None
-    assert torch.autograd.gradcheck(masked_gru, args)
+    with kernels.python_loops() if python else contextlib.nullcontext():
+        assert torch.autograd.gradcheck(masked_gru, args)
+    assert (calls["gru_backward"] > 0) != python
 
 
 def test_inputs_the_kernels_do_not_take_run_the_python_loop():
@@ -102,3 +140,10 @@ def test_inputs_the_kernels_do_not_take_run_the_python_loop():
     assert _compiled_for(x, x.double()) is None  # mixed dtypes
     assert _compiled_for(x.half(), x.half()) is None
     assert _compiled_for(x.t(), x) is None  # not contiguous
+    assert _compiled_for(x, x[:0]) is None  # empty: the Python loops return the empty results
+
+
+def test_degenerate_shapes_run_the_python_loops(calls):
+    xw, h0, c0, keep, weight, start = _lstm_inputs(3, (0, 2), 4, torch.float32, seed=5)  # a population of none
+    assert masked_lstm(xw, h0, c0, keep, weight, start=start).shape == (3, 0, 2, 4)
+    assert not calls

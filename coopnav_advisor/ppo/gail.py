@@ -95,7 +95,7 @@ class Discriminator(nn.Module):
             self.obs_embed = nn.Embedding(obs_size, 128)
             obs_dim, action_dim = 128, 128
         self.action_embed = nn.Embedding(num_actions, action_dim)
-        self.rnn = nn.GRUCell(obs_dim + action_dim, rnn_size)  # holds the GRU's parameters; see ``masked_gru``
+        self.rnn = nn.GRUCell(obs_dim + action_dim, rnn_size)  # holds the GRU's parameters; see ``encode``
         init_lstm(self.rnn.weight_ih, self.rnn.weight_hh, self.rnn.bias_ih, self.rnn.bias_hh)  # AllenAct's RNN init
         self.start_state = nn.Parameter(torch.zeros(rnn_size))
         self.classifier = nn.Sequential(nn.Linear(rnn_size, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),

@@ -16,14 +16,15 @@ and autograd's backward of each slice allocates and zero-fills a tensor the size
 input, so the backward of a 100-step rollout spends most of its time in ``fill_``; and a Python
 loop of cell steps pays autograd's per-node cost ~12 times per step. Here the forward loop keeps
 the gates it needs, and the backward loop is a dozen small tensor ops per step with no graph;
-``W_hh``'s gradient is one matrix product over all steps. ``tests/test_minigrid_ppo.py`` and
-``tests/test_recurrence.py`` check values and gradients against ``nn.LSTM`` and
-``torch.autograd.gradcheck``.
+``W_hh``'s gradient is one matrix product over all steps.
 
 Both loops, forward and backward, also exist compiled (``coopnav_advisor.ppo.kernels``): one
 matrix product and one or two fused passes per step. They run whenever they are available and
-the inputs are contiguous float32 or float64 CPU tensors; the Python loops below are the reference
-they are tested against (``tests/test_recurrence_kernels.py``) and the fallback.
+the inputs are contiguous, non-empty float32 or float64 CPU tensors; the Python loops below are
+the reference and the fallback. ``tests/test_minigrid_ppo.py`` and ``tests/test_recurrence.py``
+check values and gradients against ``nn.LSTM`` and ``torch.autograd.gradcheck`` (the compiled
+path, where it is available); ``tests/test_recurrence_kernels.py`` checks that it is, holds the
+two paths equal and gradchecks both.
 """
 
 from __future__ import annotations
@@ -90,10 +91,11 @@ def reset_state(state: torch.Tensor, starts: torch.Tensor, start: torch.Tensor |
 
 def _compiled_for(*tensors: torch.Tensor | None):
     """The compiled loops (``ppo.kernels``) if they are available and take these tensors (one
-    float dtype, contiguous, on the CPU), else None: the Python loops run."""
+    float dtype, contiguous, on the CPU, none empty), else None: the Python loops run."""
     given = [t for t in tensors if t is not None]
     if given[0].dtype not in (torch.float32, torch.float64) or any(
-            t.dtype != given[0].dtype or not t.is_contiguous() or t.device.type != "cpu" for t in given):
+            t.dtype != given[0].dtype or not t.is_contiguous() or t.device.type != "cpu" or t.numel() == 0
+            for t in given):
         return None
     return kernels.compiled()
 
@@ -144,8 +146,8 @@ class _MaskedLSTM(torch.autograd.Function):
         if ctx.compiled is not None:
             grad_gates, dh_next, dc_next, grad_entering = ctx.compiled.lstm_backward(
                 grad_out.contiguous(), c_prev, gates, tanh_c, keep, weight_hh, ctx.has_start)
-            return (grad_gates, dh_next, dc_next, None,
-                    *_lstm_parameter_grads(grad_gates, h_prev, keep, grad_entering if ctx.has_start else None))
+            # grad_entering arrives as None without a start state (an undefined tensor)
+            return grad_gates, dh_next, dc_next, None, *_lstm_parameter_grads(grad_gates, h_prev, keep, grad_entering)
         grad_gates = torch.empty_like(gates)
         grad_ifg = grad_gates[..., : 3 * H].unflatten(-1, (3, H))
         grad_o = grad_gates[..., 3 * H :]

@@ -59,6 +59,19 @@ void product(Tensor& out, const Tensor& a, const Tensor& weight) {
   }
 }
 
+// The entry points trust the Python wrappers in recurrence.py for the shapes' meaning, but never
+// read a tensor whose size, layout or dtype does not fit the pointer arithmetic below.
+void check_layout(const char* fn, const std::vector<Tensor>& tensors) {
+  for (const Tensor& t : tensors) {
+    TORCH_CHECK(t.defined() && t.device().is_cpu() && t.is_contiguous() && t.scalar_type() == tensors[0].scalar_type(),
+                fn, ": every tensor must be a contiguous CPU tensor of one floating dtype");
+  }
+}
+
+void check_numel(const char* fn, const char* what, const Tensor& t, int64_t expected) {
+  TORCH_CHECK(t.numel() == expected, fn, ": ", what, " has ", t.numel(), " elements, expected ", expected);
+}
+
 // Views of step t of a (T, ...) tensor, reshaped for the step's product: (N, X) or (K, B, X).
 Tensor step_view(const Tensor& x, int64_t t, int64_t K, int64_t B) {
   Tensor s = x.select(0, t);
@@ -137,7 +150,17 @@ void lstm_forward_impl(const Tensor& xw, const Tensor& h0, const Tensor& c0, con
 
 std::vector<Tensor> lstm_forward(const Tensor& xw, const Tensor& h0, const Tensor& c0, const Tensor& keep,
                                  const Tensor& weight_hh, const c10::optional<Tensor>& start) {
-  const int64_t H = weight_hh.size(-1);
+  check_layout("lstm_forward", start.has_value() ? std::vector<Tensor>{xw, h0, c0, keep, weight_hh, *start}
+                                                 : std::vector<Tensor>{xw, h0, c0, keep, weight_hh});
+  TORCH_CHECK(weight_hh.dim() == 2 || weight_hh.dim() == 3, "lstm_forward: weight_hh must be (4H, H) or (K, 4H, H)");
+  const int64_t H = weight_hh.size(-1), steps = xw.size(0);
+  const int64_t K = weight_hh.dim() == 3 ? weight_hh.size(0) : 1;
+  TORCH_CHECK(xw.numel() > 0 && H > 0 && K > 0 && weight_hh.size(-2) == 4 * H && xw.size(-1) == 4 * H &&
+              h0.numel() % (K * H) == 0, "lstm_forward: empty or inconsistent shapes");
+  check_numel("lstm_forward", "xw", xw, steps * h0.numel() * 4);
+  check_numel("lstm_forward", "c0", c0, h0.numel());
+  check_numel("lstm_forward", "keep", keep, steps * h0.numel() / H);
+  if (start.has_value()) check_numel("lstm_forward", "start", *start, K * H);
   std::vector<int64_t> state_shape = xw.sizes().vec();
   state_shape.back() = H;
   Tensor out = at::empty(state_shape, xw.options()), h_prev = at::empty(state_shape, xw.options());
@@ -178,15 +201,15 @@ void lstm_backward_impl(const Tensor& grad_out, const Tensor& c_prev, const Tens
     for (int64_t n = 0; n < N; ++n) {
       const T* row = g_p + (t * N + n) * 4 * H;
       T* grow = gg_p + (t * N + n) * 4 * H;
-      const int64_t at_ = (t * N + n) * H;
+      const int64_t offset = (t * N + n) * H;
       for_chunks<T>(H, [&](int64_t j, int count) {
         const Vec<T> i = Vec<T>::loadu(row + j, count), f = Vec<T>::loadu(row + H + j, count);
         const Vec<T> gg = Vec<T>::loadu(row + 2 * H + j, count), o = Vec<T>::loadu(row + 3 * H + j, count);
-        const Vec<T> tc = Vec<T>::loadu(tc_p + at_ + j, count);
-        const Vec<T> dh = Vec<T>::loadu(go_p + at_ + j, count) + Vec<T>::loadu(dhn + n * H + j, count);
+        const Vec<T> tc = Vec<T>::loadu(tc_p + offset + j, count);
+        const Vec<T> dh = Vec<T>::loadu(go_p + offset + j, count) + Vec<T>::loadu(dhn + n * H + j, count);
         const Vec<T> dc = Vec<T>::loadu(dcn + n * H + j, count) + dh * (o * (one - tc * tc));
         (dc * (gg * i * (one - i))).store(grow + j, count);
-        (dc * (Vec<T>::loadu(cp_p + at_ + j, count) * f * (one - f))).store(grow + H + j, count);
+        (dc * (Vec<T>::loadu(cp_p + offset + j, count) * f * (one - f))).store(grow + H + j, count);
         (dc * (i * (one - gg * gg))).store(grow + 2 * H + j, count);
         (dh * (tc * o * (one - o))).store(grow + 3 * H + j, count);
         (dc * f).store(dce + n * H + j, count);
@@ -208,6 +231,13 @@ void lstm_backward_impl(const Tensor& grad_out, const Tensor& c_prev, const Tens
 std::vector<Tensor> lstm_backward(const Tensor& grad_out, const Tensor& c_prev, const Tensor& gates,
                                   const Tensor& tanh_c, const Tensor& keep, const Tensor& weight_hh,
                                   bool with_entering) {
+  check_layout("lstm_backward", {grad_out, c_prev, gates, tanh_c, keep, weight_hh});
+  const int64_t H = weight_hh.size(-1);
+  const int64_t K = weight_hh.dim() == 3 ? weight_hh.size(0) : 1;
+  TORCH_CHECK(c_prev.numel() > 0 && H > 0 && K > 0 && (c_prev.numel() / c_prev.size(0)) % (K * H) == 0 &&
+              gates.numel() == 4 * c_prev.numel() && grad_out.numel() == c_prev.numel() &&
+              tanh_c.numel() == c_prev.numel() && keep.numel() * H == c_prev.numel(),
+              "lstm_backward: empty or inconsistent shapes");
   Tensor grad_gates = at::empty_like(gates);
   Tensor dh_next = at::zeros(c_prev.sizes().slice(1), c_prev.options()), dc_next = at::zeros_like(dh_next);
   Tensor grad_entering = with_entering ? at::empty_like(c_prev) : Tensor();
@@ -272,7 +302,14 @@ void gru_forward_impl(const Tensor& gi, const Tensor& h0, const Tensor& keep, co
 
 std::vector<Tensor> gru_forward(const Tensor& gi, const Tensor& h0, const Tensor& keep, const Tensor& weight_hh,
                                 const Tensor& bias_hh) {
+  check_layout("gru_forward", {gi, h0, keep, weight_hh, bias_hh});
+  TORCH_CHECK(gi.dim() == 3 && weight_hh.dim() == 2, "gru_forward: gi must be (T, B, 3H) and weight_hh (3H, H)");
   const int64_t steps = gi.size(0), N = gi.size(1), H = weight_hh.size(1);
+  TORCH_CHECK(gi.numel() > 0 && H > 0 && gi.size(2) == 3 * H && weight_hh.size(0) == 3 * H,
+              "gru_forward: empty or inconsistent shapes");
+  check_numel("gru_forward", "h0", h0, N * H);
+  check_numel("gru_forward", "keep", keep, steps * N);
+  check_numel("gru_forward", "bias_hh", bias_hh, 3 * H);
   Tensor out = at::empty({steps, N, H}, gi.options()), entering = at::empty({steps, N, H}, gi.options());
   Tensor gates = at::empty_like(gi), hidden_n = at::empty({steps, N, H}, gi.options());
   AT_DISPATCH_FLOATING_TYPES(gi.scalar_type(), "gru_forward", [&] {
@@ -301,14 +338,14 @@ void gru_backward_impl(const Tensor& grad_out, const Tensor& entering, const Ten
   const Vec<T> one(T(1));
   for (int64_t t = steps - 1; t >= 0; --t) {
     for (int64_t n = 0; n < N; ++n) {
-      const int64_t row = (t * N + n) * 3 * H, at_ = (t * N + n) * H;
+      const int64_t row = (t * N + n) * 3 * H, offset = (t * N + n) * H;
       for_chunks<T>(H, [&](int64_t j, int count) {
         const Vec<T> r = Vec<T>::loadu(g_p + row + j, count), z = Vec<T>::loadu(g_p + row + H + j, count);
         const Vec<T> nn = Vec<T>::loadu(g_p + row + 2 * H + j, count);
-        const Vec<T> dh = Vec<T>::loadu(go_p + at_ + j, count) + Vec<T>::loadu(dhn + n * H + j, count);
+        const Vec<T> dh = Vec<T>::loadu(go_p + offset + j, count) + Vec<T>::loadu(dhn + n * H + j, count);
         const Vec<T> dn_pre = dh * ((one - z) * (one - nn * nn));
-        const Vec<T> dr_pre = dn_pre * (Vec<T>::loadu(hn_p + at_ + j, count) * r * (one - r));
-        const Vec<T> dz_pre = dh * ((Vec<T>::loadu(e_p + at_ + j, count) - nn) * z * (one - z));
+        const Vec<T> dr_pre = dn_pre * (Vec<T>::loadu(hn_p + offset + j, count) * r * (one - r));
+        const Vec<T> dz_pre = dh * ((Vec<T>::loadu(e_p + offset + j, count) - nn) * z * (one - z));
         dr_pre.store(ggi + row + j, count);
         dz_pre.store(ggi + row + H + j, count);
         dn_pre.store(ggi + row + 2 * H + j, count);
@@ -330,6 +367,11 @@ void gru_backward_impl(const Tensor& grad_out, const Tensor& entering, const Ten
 
 std::vector<Tensor> gru_backward(const Tensor& grad_out, const Tensor& entering, const Tensor& gates,
                                  const Tensor& hidden_n, const Tensor& keep, const Tensor& weight_hh) {
+  check_layout("gru_backward", {grad_out, entering, gates, hidden_n, keep, weight_hh});
+  TORCH_CHECK(gates.numel() > 0 && gates.dim() == 3 && weight_hh.dim() == 2 && gates.size(2) == 3 * weight_hh.size(1) &&
+              entering.numel() * 3 == gates.numel() && hidden_n.numel() == entering.numel() &&
+              grad_out.numel() == entering.numel() && keep.numel() * weight_hh.size(1) == entering.numel(),
+              "gru_backward: empty or inconsistent shapes");
   Tensor grad_gi = at::empty_like(gates), grad_gh = at::empty_like(gates);
   Tensor dh_next = at::zeros({gates.size(1), weight_hh.size(1)}, gates.options());
   AT_DISPATCH_FLOATING_TYPES(gates.scalar_type(), "gru_backward", [&] {
