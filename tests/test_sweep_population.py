@@ -28,7 +28,10 @@ def test_units_group_draws_of_one_routine_and_leave_the_rest_alone(tmp_path):
 def test_a_population_sweep_records_what_single_runs_record(tmp_path, capsys):
     """The same spec through populations (the CLI, a real pool) and one trial per job: the same
     trials, each recorded once, with the same validation curves up to float rounding."""
-    spec = write_spec(tmp_path / "s.toml", routines=("advisor", "dagger"), draws=3, total_steps=4000)
+    # no clip decay: at a stage's last update the clip is 0, where rounding picks each sample's
+    # branch of the surrogate and the two ways part (test_population.NO_CLIP_KINK)
+    spec = write_spec(tmp_path / "s.toml", routines=("advisor", "dagger"), draws=3, total_steps=4000,
+                      extra="clip_decay = false\n")
     run_sweep(spec, tmp_path / "single", InProcess(), threads=1, echo=lambda _: None)
     assert main(["run", str(spec), "--out", str(tmp_path / "pop"), "--jobs", "1", "--population", "3"]) == 0
     single, pop = load_records(tmp_path / "single"), load_records(tmp_path / "pop")
