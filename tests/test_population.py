@@ -78,10 +78,11 @@ def test_a_population_of_one_is_the_single_run(tmp_path, method):
 
 def test_a_minigrid_population_of_one_is_the_single_run(tmp_path):
     # NO_CLIP_KINK, and a large Adam eps: with 1e-8, Adam's step lr * m / sqrt(v) turns a gradient
-    # component that is zero up to rounding into a step of lr times its (random) sign, so the two runs' weights
-    # part by ~lr after one update and a sampled action soon flips (it did, one update in, with the
-    # released crossing expert's labels). With eps 1e-3 such components move by ~lr * g / eps and
-    # these three updates agree to rounding; over longer runs a flip still comes (by 16k steps).
+    # component that is zero up to rounding into a step of lr times its (random) sign, so the two
+    # runs' weights part by ~lr after one update and a sampled action soon flips (it did, one update
+    # in, with the released crossing expert's labels). With eps 1e-3 such components move by
+    # ~lr * g / eps and these three updates agree to rounding; over longer runs a flip still comes
+    # (by 16k steps).
     kw = dict(task="lc_once_switch", method="dagger_then_advisor", total_steps=6000, eval_every=0, eval_episodes=20,
               adam_eps=1e-3, **NO_CLIP_KINK)
     train(_cfg(tmp_path, "single", **kw))
