@@ -185,7 +185,8 @@ def test_draws_switch_stages_at_their_own_steps(tmp_path):
 def test_a_killed_population_resumes_like_single_runs(tmp_path, monkeypatch):
     """Killed after its second resume point, the population resumes; a copy of one draw's run
     directory resumed as a single run ends where that draw ends."""
-    cfgs = [_cfg(tmp_path, f"d{k}", seed=k, lr=lr, eval_every=4000, **NO_CLIP_KINK) for k, lr in enumerate((1e-3, 5e-3))]
+    cfgs = [_cfg(tmp_path, f"d{k}", seed=k, lr=lr, eval_every=4000, **NO_CLIP_KINK)
+            for k, lr in enumerate((1e-3, 5e-3))]
     real = kill_at_call(monkeypatch, population_module, "population_update", 3)
     with pytest.raises(KeyboardInterrupt):
         train_population(cfgs)
