@@ -1,5 +1,9 @@
 """Rules, observations and experts of the grid tasks (PoisonedDoors, 2D-Lighthouse)."""
 
+import itertools
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
@@ -286,6 +290,18 @@ def test_lh_released_teacher_on_hand_made_tuples():
         lh.teacher_action(tuples, "oracle")
     with pytest.raises(ValueError, match="teacher must be one of"):
         lh.BatchedLighthouse(2, teacher="oracle")
+
+
+def test_lh_released_teacher_is_the_released_query_expert_on_every_view():
+    # the released FindGoalLightHouseTask.query_expert, a function of the view tuple, recorded for
+    # all 6400 tuples by scripts/released_lighthouse_expert_fixture.py (-1: the released code has no
+    # action there, in views no episode reaches)
+    fixture = json.loads((Path(__file__).parent / "fixtures" / "released_lighthouse_expert.json").read_text())
+    views = np.array(list(itertools.product(range(4), range(4), range(4), range(4), range(5), range(5))))
+    released = np.array(fixture["actions"])
+    defined = released >= 0
+    assert defined.sum() == 6388
+    assert (lh.released_expert_action(views[defined]) == released[defined]).all()
 
 
 def test_lh_teacher_uses_its_own_view():
