@@ -206,8 +206,10 @@ def test_a_killed_population_resumes_like_single_runs(tmp_path, monkeypatch):
 
 
 def test_each_draw_of_a_population_is_its_own_single_run(tmp_path):
-    """K = 2 with different learning rates, seeds and stage splits, a whole (short) run each."""
-    kw = [dict(seed=0, lr=1e-3, stage_split=0.3), dict(seed=5, lr=8e-3, stage_split=0.7)]
+    """K = 2 with different learning rates, seeds and stage splits, a whole (short) run each, each
+    evaluated on its own sampling stream."""
+    kw = [dict(seed=0, lr=1e-3, stage_split=0.3, eval_sampling="per_run"),
+          dict(seed=5, lr=8e-3, stage_split=0.7, eval_sampling="per_run")]
     train_population([_cfg(tmp_path / "pop", f"d{k}", method="dagger_then_advisor", **x) for k, x in enumerate(kw)])
     for k, x in enumerate(kw):
         train(_cfg(tmp_path / "single", f"d{k}", method="dagger_then_advisor", **x))

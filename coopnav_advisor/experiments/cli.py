@@ -2,7 +2,7 @@
 
     advisor-sweep run SPEC --out DIR [--jobs N] [--threads T] [--population K] [--ray [ADDRESS]]
     advisor-sweep status DIR [--watch SECONDS]
-    advisor-sweep report DIR [DIR ...] [--report-dir OUT]
+    advisor-sweep report DIR [DIR ...] [--report-dir OUT] [--eval-sampling per_run]
 
 Every flag is a field of the dataclasses below (``coopnav_advisor.config_cli``).
 """
@@ -55,6 +55,10 @@ class ReportOptions:
     reps: int = 500  # bootstrap resamples for the bands
     seed: int = 0  # seed of the bootstrap
     teacher_episodes: int = 1000  # CoopNav: episodes of the teacher acting at each visibility
+    eval_sampling: Optional[str] = field(default=None, metadata={
+        "cli": {"choices": ("shared", "per_run")},
+        "help": "Lighthouse: re-test every run's final checkpoint with this evaluation sampling "
+                "(per_run: a stream of each run's own, as the released test) and count those"})
 
 
 COMMANDS = {"run": RunOptions, "status": StatusOptions, "report": ReportOptions}
@@ -100,7 +104,7 @@ def _report(options: ReportOptions) -> int:
     from coopnav_advisor.experiments.report import report
 
     for path in report(options.out, m=options.m, reps=options.reps, seed=options.seed, report_dir=options.report_dir,
-                       teacher_episodes=options.teacher_episodes):
+                       teacher_episodes=options.teacher_episodes, eval_sampling=options.eval_sampling):
         print(f"wrote {path}")
     return 0
 

@@ -17,6 +17,14 @@ is a Lighthouse one:
   (i, j), log scale, the optimum as a dashed line.
 
 Only finished trials count; a cell lists how many it has.
+
+``eval_sampling`` (``advisor-sweep report DIR --eval-sampling per_run``) tests every finished run's
+final checkpoint again, on the same validation episodes, with that evaluation sampling
+(``ppo.ppo.sampling_seed``), and counts those lengths instead of the runs' own last evaluations. Its
+use: a sweep trained with the shared sampling stream, counted as the released test counts, one
+stream per run. Training does not depend on the evaluation's samples, so this is what the same
+sweep run with ``eval_sampling = "per_run"`` would report. The tests are kept in
+``DIR/final_tests_<eval_sampling>.csv`` as they finish; a rerun reads them back.
 """
 
 from __future__ import annotations
@@ -34,7 +42,8 @@ from coopnav_advisor.experiments.paper import ROUTINE_LABELS, TABLE_A1
 from coopnav_advisor.experiments.report import _color, _routine_order
 from coopnav_advisor.experiments.sweep import TRIALS_CSV, SweepError, load_plan
 
-__all__ = ["lighthouse_report", "load_final_lengths", "cell_rows", "wilson_interval", "NEAR_OPTIMAL", "WITHIN_5_PERCENT"]
+__all__ = ["lighthouse_report", "load_final_lengths", "retest_final_checkpoints", "cell_rows", "wilson_interval",
+           "NEAR_OPTIMAL", "WITHIN_5_PERCENT"]
 
 #: The released code's "reached near optimal": a tested mean episode length below this times the optimum.
 NEAR_OPTIMAL = 1.1
@@ -60,10 +69,49 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def load_final_lengths(out: str | Path) -> dict[Cell, list[float]]:
-    """Each finished Lighthouse trial's last evaluated mean episode length, grouped by cell. A
-    trial's radii and time limit are its params in the plan (fixed fields, grid point), else the
-    trainer's defaults."""
+def retest_final_checkpoints(out: str | Path, trial_ids: list[str], eval_sampling: str,
+                             progress: bool = True) -> dict[str, float]:
+    """The mean episode length of each trial's final checkpoint tested with ``eval_sampling`` (its
+    config otherwise), by trial id; see the module docstring for the cache."""
+    from dataclasses import replace
+
+    from tqdm import tqdm
+
+    from coopnav_advisor.ppo.ppo import evaluate, load_checkpoint, sampling_seed
+
+    sampling_seed(eval_sampling, 0)  # a bad value fails here, before any work
+    out = Path(out)
+    plan = load_plan(out)
+    trials = {t.trial_id: t for t in plan["trials"]}
+    cache = out / f"final_tests_{eval_sampling}.csv"
+    done: dict[str, float] = {}
+    if cache.is_file():
+        with open(cache, newline="") as f:
+            done = {row["trial_id"]: float(row["mean_episode_length"]) for row in csv.DictReader(f)}
+    todo = [t for t in trial_ids if t not in done]
+    fields = ["trial_id", "seed", "mean_episode_length", "mean_return", "success_rate"]
+    new_file = not cache.is_file()
+    with open(cache, "a", newline="") as f:
+        writer = csv.DictWriter(f, fields, lineterminator="\n")
+        if new_file:
+            writer.writeheader()
+        for trial_id in tqdm(todo, desc=f"re-testing final checkpoints ({eval_sampling})", disable=not progress):
+            path = out / plan.get("runs", "runs") / trials[trial_id].dir_name / "checkpoints" / "final.pt"
+            model, cfg = load_checkpoint(path)
+            cfg = replace(cfg, eval_sampling=eval_sampling)
+            result = evaluate(model, cfg.task, cfg.env_kwargs(validation=True), cfg.eval_episodes,
+                              lighthouse_goals=cfg.lighthouse_test_goals,
+                              samples_seed=sampling_seed(cfg.eval_sampling, cfg.seed))
+            writer.writerow({"trial_id": trial_id, "seed": cfg.seed, **result})
+            f.flush()  # a killed re-test keeps what it finished
+            done[trial_id] = result["mean_episode_length"]
+    return {t: done[t] for t in trial_ids}
+
+
+def load_final_lengths(out: str | Path, eval_sampling: str | None = None) -> dict[Cell, list[float]]:
+    """Each finished Lighthouse trial's last evaluated mean episode length (or its final checkpoint
+    re-tested with ``eval_sampling``), grouped by cell. A trial's radii and time limit are its
+    params in the plan (fixed fields, grid point), else the trainer's defaults."""
     from coopnav_advisor.ppo.config import TrainConfig
 
     defaults = TrainConfig(task="lighthouse").resolved()
@@ -83,6 +131,9 @@ def load_final_lengths(out: str | Path) -> dict[Cell, list[float]]:
             step = int(row["step"])
             if row["trial_id"] not in last or step > last[row["trial_id"]][0]:
                 last[row["trial_id"]] = (step, cell, float(row["mean_episode_length"]))
+    if eval_sampling is not None and last:
+        retested = retest_final_checkpoints(out, list(last), eval_sampling)
+        last = {t: (step, cell, retested[t]) for t, (step, cell, _) in last.items()}
     cells: dict[Cell, list[float]] = defaultdict(list)
     for _, cell, length in last.values():
         cells[cell].append(length)
@@ -178,10 +229,12 @@ def plot_episode_lengths(cells: dict[Cell, list[float]], rows: list[dict[str, An
     return path
 
 
-def lighthouse_report(out: str | Path, report_dir: str | Path | None = None) -> list[Path]:
-    """Write table_a1.md, table_a1.csv and episode_lengths.png for the Lighthouse sweep in ``out``."""
+def lighthouse_report(out: str | Path, report_dir: str | Path | None = None,
+                      eval_sampling: str | None = None) -> list[Path]:
+    """Write table_a1.md, table_a1.csv and episode_lengths.png for the Lighthouse sweep in ``out``
+    (with ``eval_sampling``: from the final checkpoints re-tested that way)."""
     plan = load_plan(out)
-    cells = load_final_lengths(out)
+    cells = load_final_lengths(out, eval_sampling)
     rows = cell_rows(cells)
     dest = Path(report_dir) if report_dir is not None else Path(out)
     dest.mkdir(parents=True, exist_ok=True)
@@ -192,7 +245,10 @@ def lighthouse_report(out: str | Path, report_dir: str | Path | None = None) -> 
             + table_markdown(rows, "within_5pct")
             + f"\nA cell: the share of the routine's finished runs whose final mean episode length (its "
               f"validation episodes) passes the test, (passing / runs) and a 95% Wilson interval; paper: appendix "
-              f"Table A.1 (25 runs per cell, 300k steps, j = i). Optimal mean episode length: {optima}.\n")
+              f"Table A.1 (25 runs per cell, 300k steps, j = i). Optimal mean episode length: {optima}.\n"
+            + ("" if eval_sampling is None else
+               f"\nEvery run's final checkpoint re-tested with evaluation sampling `{eval_sampling}` "
+               f"(`final_tests_{eval_sampling}.csv` of the sweep directory).\n"))
     (dest / "table_a1.md").write_text(text)
     with open(dest / "table_a1.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")

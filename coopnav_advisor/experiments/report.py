@@ -265,9 +265,12 @@ def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> 
 
 
 def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500, seed: int = 0,
-           report_dir: str | Path | None = None, teacher_episodes: int = 1000) -> list[Path]:
+           report_dir: str | Path | None = None, teacher_episodes: int = 1000,
+           eval_sampling: str | None = None) -> list[Path]:
     """Write the reports of the sweep in ``out`` into ``report_dir`` (default ``out``; see the
     module docstring); return their paths. ``teacher_episodes``: CoopNav's teacher evaluations.
+    ``eval_sampling``: Lighthouse only, re-test the final checkpoints that way
+    (``lighthouse_report``).
 
     Several grid-task sweeps (``out`` a list of directories, e.g. one sweep per task) make one
     report over all their tasks, in ``report_dir``: one Table A.5 with a column per task."""
@@ -278,6 +281,8 @@ def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500,
         out = outs[0]
     out = Path(out)
     kind = _report_kind(load_plan(out))
+    if eval_sampling is not None and kind != "lighthouse":
+        raise SweepError(f"eval_sampling re-tests Lighthouse sweeps only; {out} is a {kind} sweep")
     if kind == "coopnav":
         from coopnav_advisor.experiments.coopnav_sweep_report import coopnav_report
 
@@ -285,7 +290,7 @@ def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500,
     if kind == "lighthouse":
         from coopnav_advisor.experiments.lighthouse_report import lighthouse_report
 
-        return lighthouse_report(out, report_dir)
+        return lighthouse_report(out, report_dir, eval_sampling=eval_sampling)
     plan, groups = load_groups(out)
     return _write_grid_reports(plan["name"], groups, Path(report_dir) if report_dir is not None else out, m, reps, seed)
 

@@ -44,6 +44,7 @@ CHOICES = {
     "lighthouse_features": ("design", "one_hot"),
     "crossing_expert": EXPERTS,
     "lighthouse_test_goals": TEST_GOALS,
+    "eval_sampling": ("shared", "per_run"),
 }
 
 
@@ -99,6 +100,7 @@ class TrainConfig:
     # evaluation, outputs, machine
     eval_every: Optional[int] = None  # steps between evaluations (0: only at the end); None: the task's
     eval_episodes: Optional[int] = None  # fixed validation episodes per evaluation; None: the task's
+    eval_sampling: str = "shared"  # the evaluation's action samples: one stream for every run, or per_run (its seed's)
     checkpoint_every: int = 0  # steps between kept checkpoints (0: none; last.pt is written at every evaluation)
     out_dir: str = "runs"
     name: Optional[str] = None  # run directory name (None: <task>-<method>-s<seed>[-i<i>j<j>])

@@ -34,7 +34,7 @@ import time
 from collections import defaultdict
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -45,7 +45,7 @@ from coopnav_advisor.grid import CROSSING_TASKS, make_batched
 from coopnav_advisor.ppo.config import TrainConfig
 from coopnav_advisor.ppo.ppo import (EARLY_STOP_WINDOW, EVAL_FIELDS, METRIC_FIELDS, VALIDATION_SEED,
                                      advance_schedules, build_run_model, metrics_row, near_optimal_state,
-                                     save_checkpoint, validation_goals, write_resume_point)
+                                     sampling_seed, save_checkpoint, validation_goals, write_resume_point)
 from coopnav_advisor.ppo.rollout import Rollout, gae, sample_actions
 from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, Stage, compose_policy_loss, plan, stage_index, value_loss
 from coopnav_advisor.ppo.stacked import StackedAdam, StackedModel, clip_grad_norm_per_draw
@@ -237,11 +237,17 @@ def population_update(model: StackedModel, optimizer: StackedAdam, rollout: Roll
 
 @torch.no_grad()
 def evaluate_population(model: StackedModel, task: str, env_kwargs: dict, episodes: int,
-                        seed: int = VALIDATION_SEED, lighthouse_goals: str = "released") -> list[dict[str, float]]:
-    """``ppo.evaluate`` of every draw (each on the same ``episodes`` validation episodes)."""
+                        seed: int = VALIDATION_SEED, lighthouse_goals: str = "released",
+                        samples_seeds: Sequence[int] | None = None) -> list[dict[str, float]]:
+    """``ppo.evaluate`` of every draw (each on the same ``episodes`` validation episodes; draw k's
+    samples from ``samples_seeds[k]``, all from ``seed`` when None)."""
     K = model.K
     envs = [make_batched(task, episodes, seed=seed, **env_kwargs) for _ in range(K)]
-    generators = [torch.Generator().manual_seed(seed) for _ in range(K)]
+    if samples_seeds is None:
+        samples_seeds = [seed] * K
+    if len(samples_seeds) != K:
+        raise ValueError(f"samples_seeds must hold one seed per draw ({K}), got {len(samples_seeds)}")
+    generators = [torch.Generator().manual_seed(s) for s in samples_seeds]
     goals = validation_goals(task, episodes, lighthouse_goals)
     obs = torch.stack([torch.from_numpy(env.reset(goals=goals)) for env in envs])
     state = model.initial_state(episodes)
@@ -376,7 +382,8 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
 
     def run_eval(step: int) -> list[dict[str, float]]:
         results = evaluate_population(model, first.task, first.env_kwargs(validation=True), first.eval_episodes,
-                                      lighthouse_goals=first.lighthouse_test_goals)
+                                      lighthouse_goals=first.lighthouse_test_goals,
+                                      samples_seeds=[sampling_seed(c.eval_sampling, c.seed) for c in cfgs])
         for log, result in zip(eval_logs, results):
             log.write({"step": step, "wall_time": round(time.time() - start_time, 2), **result})
         return results

@@ -34,7 +34,7 @@ from coopnav_advisor.ppo.update import STAT_NAMES, UpdateSettings, ppo_update
 from coopnav_advisor.runs import RunDirectory
 
 __all__ = ["train", "evaluate", "save_checkpoint", "load_checkpoint", "build_run_model", "CHECKPOINT_FORMAT",
-           "GRID_KIND", "VALIDATION_SEED"]
+           "GRID_KIND", "VALIDATION_SEED", "sampling_seed"]
 
 CHECKPOINT_FORMAT = checkpoint.FORMAT_VERSION  # kept for older imports
 GRID_KIND = "grid_ppo_model"
@@ -77,6 +77,22 @@ def near_optimal(state: dict[str, Any], lengths: list, step: int, interval: int,
     return state["filled"] and float(np.mean(state["memory"])) < optimal * (1 + EARLY_STOP_TOLERANCE)
 
 
+def sampling_seed(eval_sampling: str, run_seed: int) -> int:
+    """The seed of the evaluation's action-sampling stream for a run seeded ``run_seed``.
+
+    "shared": ``VALIDATION_SEED`` for every run, so the routines of a sweep are compared on common
+    random numbers (the same episodes and the same samples). "per_run": a stream of the run's own,
+    as the released code's test samples from each run's generator; use it where runs are counted
+    one by one (Table A.1's share of runs near optimal), since shared samples make near-deterministic
+    students fail or pass on the same episodes together.
+    """
+    if eval_sampling == "shared":
+        return VALIDATION_SEED
+    if eval_sampling == "per_run":
+        return int(np.random.SeedSequence([VALIDATION_SEED, int(run_seed)]).generate_state(1)[0])
+    raise ValueError(f"eval_sampling must be 'shared' or 'per_run', got {eval_sampling!r}")
+
+
 def validation_goals(task: str, episodes: int, lighthouse_goals: str = "released") -> np.ndarray | None:
     """The validation episodes' goals. Lighthouse: the released test set's corners
     (``lighthouse_goals="released"``, ``grid.lighthouse.released_test_goals``) or each corner
@@ -94,17 +110,18 @@ def validation_goals(task: str, episodes: int, lighthouse_goals: str = "released
 @torch.no_grad()
 def evaluate(
     model: nn.Module, task: str, env_kwargs: dict, episodes: int, seed: int = VALIDATION_SEED,
-    deterministic: bool = False, lighthouse_goals: str = "released",
+    deterministic: bool = False, lighthouse_goals: str = "released", samples_seed: int | None = None,
 ) -> dict[str, float]:
     """Run ``episodes`` episodes of the main policy (one per parallel env, goals from ``validation_goals``).
 
-    The episodes and the policy's samples depend on ``seed`` only: evaluation draws from its own
-    generators and never touches the training's random streams. ``success_rate`` is the fraction
+    The episodes depend on ``seed`` only, the policy's samples on ``samples_seed`` (None: ``seed``;
+    see ``sampling_seed``): evaluation draws from its own generators and never touches the
+    training's random streams. ``success_rate`` is the fraction
     of episodes ending at the goal (lighthouse, crossing) or with a positive reward
     (poisoned_doors: the good door or the code door).
     """
     env = make_batched(task, episodes, seed=seed, **env_kwargs)
-    generator = torch.Generator().manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed if samples_seed is None else samples_seed)
     obs = torch.from_numpy(env.reset(goals=validation_goals(task, episodes, lighthouse_goals)))
     state = model.initial_state(episodes)
     starts = torch.ones(episodes, dtype=torch.bool)
@@ -201,7 +218,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
       code's) or from zeros.
     - Evaluation every ``eval_every`` steps and at the end, on ``eval_episodes`` fixed validation
       episodes (``VALIDATION_SEED``; crossing layouts from the validation half of the seed range;
-      Lighthouse goals those of the released test set, ``lighthouse_test_goals``).
+      Lighthouse goals those of the released test set, ``lighthouse_test_goals``); the policy's
+      samples from one stream for every run or from one of the run's own (``eval_sampling``,
+      ``sampling_seed``).
 
     Outputs in ``out_dir/name`` (``coopnav_advisor.runs``): ``config.json``, ``metrics.csv`` (one row
     per update), ``eval.csv``, ``checkpoints/last.pt`` (written at every evaluation: what
@@ -264,7 +283,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     def run_eval(step: int) -> dict[str, float]:
         model.eval()
         result = evaluate(model, cfg.task, cfg.env_kwargs(validation=True), cfg.eval_episodes,
-                          lighthouse_goals=cfg.lighthouse_test_goals)
+                          lighthouse_goals=cfg.lighthouse_test_goals,
+                          samples_seed=sampling_seed(cfg.eval_sampling, cfg.seed))
         model.train()
         eval_log.write({"step": step, "wall_time": round(time.time() - start_time, 2), **result})
         return result
