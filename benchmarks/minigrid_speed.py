@@ -7,7 +7,10 @@ Prints, in one process and one torch thread:
   2. ``BatchedCrossing`` (20 envs in one loop) with random actions, with and without the expert's
      action every step (the expert's BFS table is built once per episode);
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
-     end-to-end environment steps per second and the implied time per 1M steps.
+     end-to-end environment steps per second and the implied time per 1M steps; once as it runs
+     (acting through the model's folded input table) and once acting through the dense input
+     product instead (what rollout steps used before the table);
+  4. one evaluation of 200 episodes of an untrained policy, each way.
 Each row gives steps per second of wall time and of this process's CPU time (one thread; the
 CPU figure is what a dedicated core would give, and barely moves with the machine's load).
 """
@@ -60,6 +63,36 @@ def batched_speed(task: str, steps: int, expert: bool, num_envs: int = 20) -> tu
     return (actions.size, *_timed(loop))
 
 
+def _dense_acting():
+    """A context in which the MiniGrid model acts through the dense input product, as before
+    ``folded_table`` (the update's gradient paths are untouched)."""
+    from unittest import mock
+
+    from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+
+    folded = MiniGridActorCritic.input_projection
+
+    def input_projection(self, obs):
+        if torch.is_grad_enabled():
+            return folded(self, obs)
+        lstm = self.lstm
+        return torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, self.encode(obs), lstm.weight_ih_l0.t())
+
+    return mock.patch.object(MiniGridActorCritic, "input_projection", input_projection)
+
+
+def evaluation_speed(task: str, episodes: int = 200) -> tuple[int, float, float]:
+    from coopnav_advisor.ppo import TrainConfig
+    from coopnav_advisor.ppo.ppo import build_run_model, evaluate
+
+    torch.manual_seed(0)
+    cfg = TrainConfig(task=task).resolved()
+    model = build_run_model(cfg)
+    result = {}
+    wall, cpu = _timed(lambda: result.update(evaluate(model, task, cfg.env_kwargs(validation=True), episodes)))
+    return (int(result["mean_episode_length"] * episodes), wall, cpu)
+
+
 def train_speed(task: str, steps: int, method: str) -> tuple[int, float, float]:
     from unittest import mock
 
@@ -85,6 +118,7 @@ def main() -> None:
     c = CROSSING_TASKS[args.task]
     print(f"task {args.task}: {c['obstacle']} S{c['size']}N{c['num_crossings']}, switch={c['switch']}, "
           f"N_C={c['corrupt_within']}")
+    train_speed(args.task, 4000, args.method)  # imports and first-call costs, which the rows leave out
     rows = [
         ("MiniGrid CrossingEnv, 1 env, random actions (anchor)", minigrid_speed(args.task, args.env_steps)),
         ("BatchedCrossing, 20 envs, random actions", batched_speed(args.task, args.env_steps, expert=False)),
@@ -92,6 +126,12 @@ def main() -> None:
         (f"train() {args.method}, 20 envs x 100 steps, 4 epochs x 2 minibatches",
          train_speed(args.task, args.train_steps, args.method)),
     ]
+    with _dense_acting():
+        rows.append((f"train() {args.method}, acting through the dense input product",
+                     train_speed(args.task, args.train_steps, args.method)))
+    rows.append(("evaluate(), 200 episodes, untrained policy (episode steps)", evaluation_speed(args.task)))
+    with _dense_acting():
+        rows.append(("evaluate(), the same, acting through the dense input product", evaluation_speed(args.task)))
     print(f"{'':72s} {'steps/s':>9s} {'min per 1M':>11s} {'CPU steps/s':>12s} {'CPU min per 1M':>15s}")
     for name, (n, wall, cpu) in rows:
         print(f"{name:72s} {n / wall:9.0f} {wall / n * 1e6 / 60:11.1f} {n / cpu:12.0f} {cpu / n * 1e6 / 60:15.1f}")

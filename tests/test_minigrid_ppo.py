@@ -160,6 +160,34 @@ def test_input_projection_equals_the_dense_layer(few_contents):
         torch.testing.assert_close(got, w, atol=1e-4, rtol=1e-4)
 
 
+def test_acting_uses_the_folded_table_and_rebuilds_it_when_the_weights_change():
+    torch.manual_seed(3)
+    model = MiniGridActorCritic(3)
+    obs = _obs(40)
+    lstm = model.lstm
+
+    def dense():
+        return model.encode(obs) @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+
+    with torch.no_grad():
+        torch.testing.assert_close(model.input_projection(obs), dense(), atol=1e-5, rtol=1e-5)
+        first = model._folded
+        model.input_projection(obs)
+        assert model._folded is first  # the same parameters: the cached table
+    optimizer = torch.optim.Adam(model.parameters(), lr=0.1)
+    model.input_projection(obs).pow(2).sum().backward()  # with gradient: not the table
+    assert model._folded is first
+    optimizer.step()  # moves W_ih and the embeddings in place
+    with torch.no_grad():
+        torch.testing.assert_close(model.input_projection(obs), dense(), atol=1e-5, rtol=1e-5)
+        assert model._folded is not first
+        second = model._folded
+        other = MiniGridActorCritic(3)
+        model.load_state_dict(other.state_dict())  # an in-place copy, as a resumed run's
+        torch.testing.assert_close(model.input_projection(obs), dense(), atol=1e-5, rtol=1e-5)
+        assert model._folded is not second
+
+
 def _tiny(task: str, method: str, tmp_path, **kw) -> TrainConfig:
     return TrainConfig(task=task, method=method, total_steps=64, num_envs=4, rollout_steps=8, num_minibatches=2,
                        epochs=1, max_steps=24, eval_every=32, eval_episodes=3, out_dir=str(tmp_path),

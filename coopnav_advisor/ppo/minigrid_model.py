@@ -9,17 +9,21 @@ actor, critic). Every episode starts from a learned state (``models.add_start_st
 Same interface as ``coopnav_advisor.ppo.models`` (``initial_state``, ``step``, ``unroll``), with
 observations (B, 7, 7, 3) per step and (T, B, 7, 7, 3) per rollout.
 
-Two exact rewrites make ``unroll`` (the PPO update's forward and backward) about 3x faster on CPU
-than ``nn.LSTM`` over a PackedSequence, with the same parameters (``nn.LSTM``'s) and the same
-values up to float rounding:
+Exact rewrites (the same parameters, ``nn.LSTM``'s, and the same values up to float rounding) make
+``unroll`` (the PPO update's forward and backward) about 3x faster on CPU than ``nn.LSTM`` over a
+PackedSequence, and acting faster than the dense input layer:
 
 - The input layer, ``W_ih @ concat(embeddings)``, is a sum over the 49 cells of
   ``W_ih[:, cell] @ embedding(cell's content)``. A crossing observation holds only a handful of
   distinct cell contents (unseen, empty, wall, lava, goal, lights out), so ``input_projection``
   computes one 4H-vector per (cell, distinct content) and sums the ones each observation uses, a
-  matrix product about 1176 / (49 x #contents) times smaller than the dense one. A small batch
-  (a rollout step), or one with too many distinct contents to gain (e.g. random test inputs),
-  uses the dense product.
+  matrix product about 1176 / (49 x #contents) times smaller than the dense one. A small batch,
+  or one with too many distinct contents to gain (e.g. random test inputs), uses the dense product.
+- Acting (no gradient: rollout steps, evaluation) folds the embeddings into the input layer:
+  ``folded_table`` holds, per (cell, channel, value), the 4H-vector that value adds to the gate
+  inputs, and an observation's gate inputs are one ``embedding_bag`` sum of the 147 rows its cells
+  select: 3x faster than the dense product on a rollout step of 20 envs, 2x on an evaluation
+  batch of 200. The table is rebuilt when the parameters change (once per update).
 - The recurrence with episode resets runs in ``coopnav_advisor.ppo.recurrence.masked_lstm``, whose
   backward pass is hand-written.
 """
@@ -27,6 +31,7 @@ values up to float rounding:
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
@@ -49,6 +54,10 @@ class MiniGridActorCritic(nn.Module):
         self.register_buffer("offsets", torch.tensor([0, OBS_VOCAB[0], OBS_VOCAB[0] + OBS_VOCAB[1]]),
                              persistent=False)
         self.num_contents = OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2]  # possible (type, colour, state)
+        # an observation's (cell, channel) entries as rows of ``folded_table``
+        self.register_buffer("folded_offsets", (torch.arange(view * view).repeat_interleave(3) * sum(OBS_VOCAB)
+                                                + self.offsets.repeat(view * view)), persistent=False)
+        self._folded: tuple | None = None
         self.lstm = nn.LSTM(view * view * 3 * embed_dim, hidden)
         if head_init == "orthogonal":
             lstm = self.lstm
@@ -67,6 +76,9 @@ class MiniGridActorCritic(nn.Module):
     def input_projection(self, obs: torch.Tensor) -> torch.Tensor:
         """(N, 7, 7, 3) int -> (N, 4H): ``encode(obs) @ W_ih^T + b_ih + b_hh``, the LSTM's gate inputs."""
         lstm = self.lstm
+        if not torch.is_grad_enabled():  # acting (rollouts, evaluation): the folded table
+            return F.embedding_bag(obs.reshape(obs.shape[0], -1) + self.folded_offsets, self.folded_table(),
+                                   mode="sum") + (lstm.bias_ih_l0 + lstm.bias_hh_l0)
         bias = lstm.bias_ih_l0 + lstm.bias_hh_l0
         N, cells = obs.shape[0], obs.shape[1] * obs.shape[2]
         if N < 256:  # a rollout step: the fixed cost of finding the contents outweighs the saving
@@ -88,6 +100,25 @@ class MiniGridActorCritic(nn.Module):
         uses = bias.new_zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
         uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
         return torch.addmm(bias, uses, per_cell.reshape(cells * U, -1))
+
+    def folded_table(self) -> torch.Tensor:
+        """(cells x sum(OBS_VOCAB), 4H): row ``c * V + offsets[k] + v`` is what value v of channel k
+        in cell c adds to the gate inputs, ``W_ih[:, (c, k)] @ embed(v)``; an observation's gate
+        inputs are the sum of the 147 rows its cells select (``folded_offsets``).
+
+        Built without gradient, once per parameter change: the parameters' version counters (bumped
+        by every in-place change: an optimiser step, ``load_state_dict``) are its cache key.
+        """
+        lstm, table = self.lstm, self.embed.weight
+        key = (lstm.weight_ih_l0._version, table._version, lstm.weight_ih_l0.data_ptr(), table.data_ptr())
+        if self._folded is None or self._folded[0] != key:
+            with torch.no_grad():
+                w = lstm.weight_ih_l0.view(lstm.weight_ih_l0.shape[0], -1, 3, table.shape[1])  # (4H, cells, 3, E)
+                bounds = [0, *torch.cumsum(torch.tensor(OBS_VOCAB), 0).tolist()]
+                parts = [torch.einsum("gce,ve->cvg", w[:, :, k], table[bounds[k]:bounds[k + 1]]) for k in range(3)]
+                folded = torch.cat(parts, dim=1).reshape(-1, w.shape[0])  # (cells * V, 4H)
+            self._folded = (key, folded)
+        return self._folded[1]
 
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
