@@ -5,11 +5,13 @@
 Prints, in one process and one torch thread:
   1. MiniGrid's CrossingEnv (the anchor) stepped with random actions, one env, its own resets;
   2. ``BatchedCrossing`` (20 envs in one loop) with random actions, with and without the expert's
-     action every step (the expert's BFS table is built once per episode);
+     action every step (the expert's BFS table is built once per episode), the released expert
+     compiled and in Python (``grid.released_expert``); and following the expert's actions (short
+     episodes, a new layout each, as late in training);
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
-     end-to-end environment steps per second and the implied time per 1M steps; once as it runs
-     (acting through the model's folded input table) and once acting through the dense input
-     product instead (what rollout steps used before the table);
+     end-to-end environment steps per second and the implied time per 1M steps; as it runs, with
+     the expert in Python, and acting through the dense input product instead of the model's
+     folded input table (each as before those were written);
   4. one evaluation of 200 episodes of an untrained policy, each way.
 Each row gives steps per second of wall time and of this process's CPU time (one thread; the
 CPU figure is what a dedicated core would give, and barely moves with the machine's load).
@@ -50,17 +52,31 @@ def minigrid_speed(task: str, steps: int) -> tuple[int, float, float]:
     return (steps, *_timed(loop))
 
 
-def batched_speed(task: str, steps: int, expert: bool, num_envs: int = 20) -> tuple[int, float, float]:
+def batched_speed(task: str, steps: int, expert: bool, num_envs: int = 20,
+                  follow: bool = False) -> tuple[int, float, float]:
+    """Random actions (with the expert asked at every step if ``expert``), or the expert's own
+    actions (``follow``: short episodes, a new layout every few dozen steps, as late in training)."""
     env = BatchedCrossing.from_task(task, num_envs, seed=0)
     env.reset()
     actions = np.random.default_rng(0).integers(0, env.num_actions, (steps // num_envs, num_envs))
     def loop():
         for a in actions:
-            if expert:
-                env.expert_actions()
+            if expert or follow:
+                told = env.expert_actions()
+                a = told if follow else a
             _, _, term, trunc, _ = env.step(a)
             env.reset_done(term | trunc)
     return (actions.size, *_timed(loop))
+
+
+def _python_expert():
+    """A context in which the crossing tasks ask the Python ``ReleasedExpert`` (the compiled
+    recurrence loops stay on)."""
+    from unittest import mock
+
+    from coopnav_advisor.grid import released_expert
+
+    return mock.patch.object(released_expert, "released_expert", released_expert.ReleasedExpert)
 
 
 def _dense_acting():
@@ -123,9 +139,18 @@ def main() -> None:
         ("MiniGrid CrossingEnv, 1 env, random actions (anchor)", minigrid_speed(args.task, args.env_steps)),
         ("BatchedCrossing, 20 envs, random actions", batched_speed(args.task, args.env_steps, expert=False)),
         ("BatchedCrossing, 20 envs, random actions + expert", batched_speed(args.task, args.env_steps, expert=True)),
-        (f"train() {args.method}, 20 envs x 100 steps, 4 epochs x 2 minibatches",
-         train_speed(args.task, args.train_steps, args.method)),
     ]
+    with _python_expert():
+        rows.append(("BatchedCrossing, 20 envs, random actions + expert in Python",
+                     batched_speed(args.task, args.env_steps, expert=True)))
+    rows.append(("BatchedCrossing, 20 envs, following the expert", batched_speed(args.task, args.env_steps, True, follow=True)))
+    with _python_expert():
+        rows.append(("BatchedCrossing, 20 envs, following the expert in Python",
+                     batched_speed(args.task, args.env_steps, True, follow=True)))
+    rows.append((f"train() {args.method}, 20 envs x 100 steps, 4 epochs x 2 minibatches",
+                 train_speed(args.task, args.train_steps, args.method)))
+    with _python_expert():
+        rows.append((f"train() {args.method}, the expert in Python", train_speed(args.task, args.train_steps, args.method)))
     with _dense_acting():
         rows.append((f"train() {args.method}, acting through the dense input product",
                      train_speed(args.task, args.train_steps, args.method)))

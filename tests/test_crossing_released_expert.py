@@ -9,10 +9,19 @@ import pytest
 from minigrid.core.constants import OBJECT_TO_IDX
 
 from coopnav_advisor.grid.crossing import CROSSING_TASKS, UNREACHABLE, BatchedCrossing, distance_table
-from coopnav_advisor.grid.released_expert import ReleasedExpert
+from coopnav_advisor import kernels
+from coopnav_advisor.grid.released_expert import CompiledReleasedExpert, ReleasedExpert, released_expert
 from coopnav_advisor.ppo.config import TrainConfig
 
 ACTIONS = {"left": 0, "right": 1, "forward": 2}
+
+
+def compiled_expert(types):
+    """The compiled expert; its extension must build here (a missing compiler fails the test)."""
+    return CompiledReleasedExpert(types, kernels.build("released_expert"))
+
+
+EXPERTS = {"python": ReleasedExpert, "compiled": compiled_expert}
 
 
 def released_graph(types: np.ndarray) -> nx.DiGraph:
@@ -51,15 +60,16 @@ def released_graph(types: np.ndarray) -> nx.DiGraph:
     return g
 
 
+@pytest.mark.parametrize("implementation", list(EXPERTS))
 @pytest.mark.parametrize("obstacle,size,crossings", [("wall", 25, 10), ("lava", 15, 7), ("lava", 9, 4),
                                                      ("wall", 15, 7)])
-def test_released_expert_is_networkx_on_the_released_graph(obstacle, size, crossings):
+def test_released_expert_is_networkx_on_the_released_graph(obstacle, size, crossings, implementation):
     env = BatchedCrossing(2, obstacle=obstacle, size=size, num_crossings=crossings, seed=size)
     env.reset()
     compared = 0
     for i in range(env.num_envs):
         types = env.grid_types(i)
-        graph, expert = released_graph(types), ReleasedExpert(types)
+        graph, expert = released_graph(types), EXPERTS[implementation](types)
         for x, y in zip(*np.nonzero(types == OBJECT_TO_IDX["empty"])):
             for d in range(4):
                 try:
@@ -103,13 +113,44 @@ def _distance_after(dist, types, x, y, d, action):
     return dist[x + dx, y + dy, d] if types[x + dx, y + dy] != OBJECT_TO_IDX["wall"] else dist[x, y, d]
 
 
-def test_no_path_and_goal_states_have_no_action():
+@pytest.mark.parametrize("implementation", list(EXPERTS))
+def test_no_path_and_goal_states_have_no_action(implementation):
     types = np.full((5, 5), OBJECT_TO_IDX["wall"])
     types[1, 1:4] = OBJECT_TO_IDX["empty"]
     types[3, 3] = OBJECT_TO_IDX["goal"]  # walled off from the empty cells
-    expert = ReleasedExpert(types)
+    expert = EXPERTS[implementation](types)
     assert expert.action(1, 1, 0) is None and expert.action(3, 3, 0) is None
     assert distance_table(types)[1, 1, 0] == UNREACHABLE
+
+
+def test_the_compiled_expert_is_the_python_one_in_every_state():
+    compared = 0
+    for task, seed in (("wc_corrupt", 0), ("lc_once_switch", 1), ("wc", 2), ("lc", 3)):
+        env = BatchedCrossing.from_task(task, 3, seed=seed)
+        env.reset()
+        for i in range(env.num_envs):
+            types = env.grid_types(i)
+            python, compiled = ReleasedExpert(types), compiled_expert(types)
+            W, H = types.shape
+            states = [(x, y, d) for x in range(W) for y in range(H) for d in range(4)]
+            assert [compiled.action(*s) for s in states] == [python.action(*s) for s in states], task
+            compared += len(states)
+    assert compared > 10_000
+    with pytest.raises(IndexError, match="outside the layout"):
+        compiled.action(W, 0, 0)
+
+
+def test_the_env_asks_the_compiled_expert_unless_told_not_to():
+    env = BatchedCrossing.from_task("wc", 2, seed=0)
+    env.reset()
+    compiled_actions = env.expert_actions()
+    assert all(isinstance(e, CompiledReleasedExpert) for e in env._released)
+    with kernels.python_loops():
+        again = BatchedCrossing.from_task("wc", 2, seed=0)
+        again.reset()
+        assert (again.expert_actions() == compiled_actions).all()
+        assert all(isinstance(e, ReleasedExpert) for e in again._released)
+        assert isinstance(released_expert(again.grid_types(0)), ReleasedExpert)
 
 
 def test_the_option_reaches_the_env_and_old_configs_read_as_forward_first():

@@ -36,7 +36,7 @@ class _CountingKernels:
 def calls(monkeypatch):
     """Counts of the compiled functions called during the test (python_loops() still turns them off)."""
     counting = _CountingKernels(kernels.build())
-    monkeypatch.setattr(kernels, "compiled", lambda: None if kernels._forced_off else counting)
+    monkeypatch.setattr(kernels, "compiled", lambda: None if kernels.python_loops_active() else counting)
     return counting.calls
 
 

@@ -510,9 +510,9 @@ class BatchedCrossing:
     def _shortest_path_action(self, i: int, x: int, y: int, d: int) -> int:
         if self.expert == "released":
             if self._released[i] is None:
-                from coopnav_advisor.grid.released_expert import ReleasedExpert  # it reads this module's codes
+                from coopnav_advisor.grid.released_expert import released_expert  # it reads this module's codes
 
-                self._released[i] = ReleasedExpert(self._types[i])
+                self._released[i] = released_expert(self._types[i])
             action = self._released[i].action(x, y, d)
             if action is not None:
                 return action

@@ -19,7 +19,11 @@ offsets (-1, 0, 0), (0, -1, 0), (0, 0, -1), (1, 0, 0), (0, 1, 0), (0, 0, 1) in t
 is a left or right turn in place, or forward to the next cell in the facing direction. Wall and
 lava nodes get no edges. Each goal state also points to the joined goal node.
 
-A search costs about 0.1-1 ms in Python, so actions are cached per state for the layout's lifetime.
+A search costs about 0.1-1 ms in Python and building a 25x25 layout's graph about 30-60 ms (a new
+layout every episode), so actions are cached per state for the layout's lifetime, and
+``released_expert(types)``, what the crossing tasks use, runs the same graph and search compiled
+(``released_expert.cpp``, ``coopnav_advisor.kernels``) where the extension is available: about
+15x faster. ``ReleasedExpert`` stays the reference and the fallback.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import numpy as np
 
 from coopnav_advisor.grid.crossing import _DIR, _EMPTY_CODE, _GOAL, FORWARD, LEFT, RIGHT
 
-__all__ = ["ReleasedExpert"]
+__all__ = ["ReleasedExpert", "CompiledReleasedExpert", "released_expert"]
 
 _EMPTY = _EMPTY_CODE[0]
 _OFFSETS = ((-1, 0, 0), (0, -1, 0), (0, 0, -1), (1, 0, 0), (0, 1, 0), (0, 0, 1))
@@ -143,3 +147,27 @@ class ReleasedExpert:
             path.append(w)
             w = succ[w]
         return path
+
+
+class CompiledReleasedExpert:
+    """``ReleasedExpert`` on the compiled graph and search (same actions; ``released_expert.cpp``)."""
+
+    def __init__(self, types: np.ndarray, module) -> None:
+        types = np.asarray(types)
+        walkable = ((types == _EMPTY) | (types == _GOAL)).astype(np.uint8)
+        self._graph = module.ExpertGraph(walkable, (types == _GOAL).astype(np.uint8),
+                                         np.asarray(_DIR, dtype=np.int64), FORWARD, LEFT, RIGHT)
+
+    def action(self, x: int, y: int, d: int) -> int | None:
+        """The released expert's action in state (x, y, d); None where it has none (no path, or at the goal)."""
+        action = self._graph.action(x, y, d)
+        return None if action < 0 else action
+
+
+def released_expert(types: np.ndarray) -> ReleasedExpert | CompiledReleasedExpert:
+    """The released expert on layout ``types``: compiled where the extension is available, else
+    the Python ``ReleasedExpert``."""
+    from coopnav_advisor import kernels
+
+    module = kernels.compiled("released_expert")
+    return ReleasedExpert(types) if module is None else CompiledReleasedExpert(types, module)
