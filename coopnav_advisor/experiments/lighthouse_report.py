@@ -95,7 +95,7 @@ def retest_final_checkpoints(out: str | Path, trial_ids: list[str], eval_samplin
         writer = csv.DictWriter(f, fields, lineterminator="\n")
         if new_file:
             writer.writeheader()
-        for trial_id in tqdm(todo, desc=f"re-testing final checkpoints ({eval_sampling})", disable=not progress):
+        for trial_id in tqdm(todo, desc=f"re-testing final checkpoints ({eval_sampling})", disable=not (progress and todo)):
             path = out / plan.get("runs", "runs") / trials[trial_id].dir_name / "checkpoints" / "final.pt"
             model, cfg = load_checkpoint(path)
             cfg = replace(cfg, eval_sampling=eval_sampling)
