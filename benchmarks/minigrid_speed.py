@@ -11,7 +11,8 @@ Prints, in one process and one torch thread:
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
      end-to-end environment steps per second and the implied time per 1M steps; as it runs, with
      the expert in Python, and acting through the dense input product instead of the model's
-     folded input table (each as before those were written);
+     folded input table (each as before those were written); with ``--method gail`` also with the
+     discriminator's input layer as the dense product (before ``minigrid_model.cell_gate_inputs``);
   4. one evaluation of 200 episodes of an untrained policy, each way.
 Each row gives steps per second of wall time and of this process's CPU time (one thread; the
 CPU figure is what a dedicated core would give, and barely moves with the machine's load).
@@ -77,6 +78,25 @@ def _python_expert():
     from coopnav_advisor.grid import released_expert
 
     return mock.patch.object(released_expert, "released_expert", released_expert.ReleasedExpert)
+
+
+def _dense_discriminator():
+    """A context in which GAIL's discriminator projects a crossing view by the dense product over
+    its concatenated embeddings, as before ``cell_gate_inputs``."""
+    from unittest import mock
+
+    import torch.nn.functional as F
+
+    from coopnav_advisor.ppo.gail import Discriminator
+
+    tables = Discriminator.gate_inputs
+
+    def gate_inputs(self, obs, actions):
+        if not self.cells:
+            return tables(self, obs, actions)
+        return F.linear(self.embed(obs, actions), self.rnn.weight_ih, self.rnn.bias_ih)
+
+    return mock.patch.object(Discriminator, "gate_inputs", gate_inputs)
 
 
 def _dense_acting():
@@ -154,6 +174,10 @@ def main() -> None:
     with _dense_acting():
         rows.append((f"train() {args.method}, acting through the dense input product",
                      train_speed(args.task, args.train_steps, args.method)))
+    if args.method == "gail":
+        with _dense_discriminator():
+            rows.append(("train() gail, the discriminator's input by the dense product",
+                         train_speed(args.task, args.train_steps, args.method)))
     rows.append(("evaluate(), 200 episodes, untrained policy (episode steps)", evaluation_speed(args.task)))
     with _dense_acting():
         rows.append(("evaluate(), the same, acting through the dense input product", evaluation_speed(args.task)))

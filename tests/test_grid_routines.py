@@ -277,14 +277,15 @@ def test_masked_gru_gradients_are_exact():
         recurrence_gru(gi, h0, keep[:, :, 0], weight, bias)
 
 
-@pytest.mark.parametrize("task", ["poisoned_doors", "lc_once_switch"])
-def test_discriminator_encodes_as_a_grucell_over_its_embeddings(task):
-    """PoisonedDoors' two-table input projection (and MiniGrid's dense one) is nn.GRUCell's, values and gradients."""
+@pytest.mark.parametrize("task,T,B", [("poisoned_doors", 6, 4), ("lc_once_switch", 6, 4), ("wc_corrupt", 20, 16)])
+def test_discriminator_encodes_as_a_grucell_over_its_embeddings(task, T, B):
+    """The input projection by tables (PoisonedDoors; the actions; a crossing's distinct cell
+    contents from 256 steps on, else the dense product) is nn.GRUCell's, values and gradients
+    (in double precision: the tables sum the embeddings' gradients in another order)."""
     probe = make_batched(task, 1)
     torch.manual_seed(1)
-    disc = Discriminator(task, probe.observation_size, probe.num_actions)
+    disc = Discriminator(task, probe.observation_size, probe.num_actions).double()
     nn.init.normal_(disc.start_state)
-    T, B = 6, 4
     obs = torch.from_numpy(np.stack([make_batched(task, B, seed=t).reset() for t in range(T)]))
     actions = torch.randint(0, probe.num_actions, (T, B))
     starts = torch.rand(T, B) < 0.3
@@ -293,9 +294,13 @@ def test_discriminator_encodes_as_a_grucell_over_its_embeddings(task):
         h = disc.rnn(x, torch.where(starts[t, :, None], 0.0, h))
         ref.append(h)
     ref = torch.stack(ref)
+    embedded = []  # what encode embeds: whole views (dense) or the distinct contents (U, 3)
+    disc.obs_embed.register_forward_hook(lambda module, args, result: embedded.append(args[0].shape[1:]))
     out = disc.encode(obs, actions, starts)
     torch.testing.assert_close(out, ref)
-    weights = torch.randn(ref.shape)
+    if disc.cells:
+        assert embedded == [(3,) if T * B >= 256 else (7, 7, 3)]
+    weights = torch.randn(ref.shape, dtype=ref.dtype)
     leaves = list(disc.parameters())
     for g_out, g_ref in zip(torch.autograd.grad((out * weights).sum(), leaves, allow_unused=True),
                             torch.autograd.grad((ref * weights).sum(), leaves, allow_unused=True)):

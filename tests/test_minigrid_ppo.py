@@ -147,10 +147,10 @@ def test_input_projection_equals_the_dense_layer(few_contents):
         obs = _obs(300)
     lstm = model.lstm
     dense = model.encode(obs) @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
-    encode_calls = []
-    model.encode = lambda o: encode_calls.append(1) or MiniGridActorCritic.encode(model, o)
+    embedded = []  # the shapes embedded: whole observations (dense) or distinct contents (U, 3)
+    model.embed.register_forward_hook(lambda module, args, out: embedded.append(tuple(args[0].shape)))
     torch.testing.assert_close(model.input_projection(obs), dense, atol=1e-5, rtol=1e-5)
-    assert len(encode_calls) == (0 if few_contents else 1)  # the path this case is meant to test
+    assert embedded[-1][1:] == ((3,) if few_contents else (7, 7, 3))  # the path this case is meant to test
     weights = torch.randn(300, dense.shape[1])
     (dense * weights).sum().backward()
     want = [p.grad.clone() for p in (model.embed.weight, lstm.weight_ih_l0, lstm.bias_ih_l0)]

@@ -42,6 +42,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from coopnav_advisor.ppo.demos import DemoBatch, DemoStreams
+from coopnav_advisor.ppo.minigrid_model import cell_gate_inputs
 from coopnav_advisor.ppo.models import init_lstm
 from coopnav_advisor.ppo.recurrence import masked_gru as recurrent_gru
 from coopnav_advisor.ppo.rollout import Rollout, gae
@@ -108,14 +109,18 @@ class Discriminator(nn.Module):
 
     def gate_inputs(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``W_ih x + b_ih`` (T, B, 3 rnn_size) for the inputs x of ``embed``."""
+        # W_ih [e_o; e_a] = W_o e_o + W_a e_a. The actions are few (a small table, a row per step);
+        # so are PoisonedDoors' 4 observations, and a crossing view's distinct cell contents
+        # (``cell_gate_inputs``): no (T B x 1240) @ (1240 x 3H) product over the steps
         cell = self.rnn
-        if self.cells:
-            return F.linear(self.embed(obs, actions), cell.weight_ih, cell.bias_ih)
-        # PoisonedDoors has 4 observations and 7 actions, and W_ih [e_o; e_a] = W_o e_o + W_a e_a: two
-        # small tables, each step the sum of a row of each, instead of a (T B x 256) @ (256 x 3H) product
-        w_obs, w_action = cell.weight_ih.split([self.obs_embed.embedding_dim, self.action_embed.embedding_dim], 1)
-        by_obs = self.obs_embed.weight @ w_obs.t()
+        obs_dim = cell.weight_ih.shape[1] - self.action_embed.embedding_dim
+        w_obs, w_action = cell.weight_ih.split([obs_dim, self.action_embed.embedding_dim], 1)
         by_action = torch.addmm(cell.bias_ih, self.action_embed.weight, w_action.t())
+        if self.cells:
+            lead = obs.shape[:-3]
+            by_obs = cell_gate_inputs(obs.reshape(-1, *obs.shape[-3:]), self.obs_embed, self.offsets, w_obs, None)
+            return by_obs.view(*lead, -1) + by_action[actions]
+        by_obs = self.obs_embed.weight @ w_obs.t()
         return by_obs[obs] + by_action[actions]
 
     def encode(self, obs: torch.Tensor, actions: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:

@@ -38,7 +38,7 @@ from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 from coopnav_advisor.ppo.models import add_policy_heads, add_start_state, init_lstm
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
-__all__ = ["MiniGridActorCritic"]
+__all__ = ["MiniGridActorCritic", "cell_gate_inputs"]
 
 
 class MiniGridActorCritic(nn.Module):
@@ -53,7 +53,6 @@ class MiniGridActorCritic(nn.Module):
         self.embed = nn.Embedding(sum(OBS_VOCAB), embed_dim)
         self.register_buffer("offsets", torch.tensor([0, OBS_VOCAB[0], OBS_VOCAB[0] + OBS_VOCAB[1]]),
                              persistent=False)
-        self.num_contents = OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2]  # possible (type, colour, state)
         # an observation's (cell, channel) entries as rows of ``folded_table``
         self.register_buffer("folded_offsets", (torch.arange(view * view).repeat_interleave(3) * sum(OBS_VOCAB)
                                                 + self.offsets.repeat(view * view)), persistent=False)
@@ -79,27 +78,7 @@ class MiniGridActorCritic(nn.Module):
         if not torch.is_grad_enabled():  # acting (rollouts, evaluation): the folded table
             return F.embedding_bag(obs.reshape(obs.shape[0], -1) + self.folded_offsets, self.folded_table(),
                                    mode="sum") + (lstm.bias_ih_l0 + lstm.bias_hh_l0)
-        bias = lstm.bias_ih_l0 + lstm.bias_hh_l0
-        N, cells = obs.shape[0], obs.shape[1] * obs.shape[2]
-        if N < 256:  # a rollout step: the fixed cost of finding the contents outweighs the saving
-            return torch.addmm(bias, self.encode(obs), lstm.weight_ih_l0.t())
-        # each cell's content as one code, then the distinct codes numbered 0..U-1 (no sort needed)
-        code = ((obs[..., 0] * OBS_VOCAB[1] + obs[..., 1]) * OBS_VOCAB[2] + obs[..., 2]).reshape(N, cells)
-        present = torch.zeros(self.num_contents, dtype=torch.bool, device=obs.device)
-        present[code] = True
-        content_codes = present.nonzero().squeeze(-1)
-        which = (present.cumsum(0) - 1)[code]  # (N, cells) index into content_codes
-        contents = torch.stack([content_codes // (OBS_VOCAB[1] * OBS_VOCAB[2]),
-                                content_codes // OBS_VOCAB[2] % OBS_VOCAB[1], content_codes % OBS_VOCAB[2]], -1)
-        if contents.shape[0] * cells * 2 > lstm.input_size:  # too many contents to gain: the dense product
-            return torch.addmm(bias, self.encode(obs), lstm.weight_ih_l0.t())
-        # per_cell[c, u] = W_ih[:, cell c] @ concat(embeddings of content u), c-major like ``encode``
-        w = lstm.weight_ih_l0.view(-1, cells, lstm.input_size // cells).transpose(0, 1)  # (cells, 4H, 24)
-        per_cell = (w @ self.embed(contents + self.offsets).flatten(1).t()).transpose(1, 2)  # (cells, U, 4H)
-        U = contents.shape[0]
-        uses = bias.new_zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
-        uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
-        return torch.addmm(bias, uses, per_cell.reshape(cells * U, -1))
+        return cell_gate_inputs(obs, self.embed, self.offsets, lstm.weight_ih_l0, lstm.bias_ih_l0 + lstm.bias_hh_l0)
 
     def folded_table(self) -> torch.Tensor:
         """(cells x sum(OBS_VOCAB), 4H): row ``c * V + offsets[k] + v`` is what value v of channel k
@@ -140,3 +119,37 @@ class MiniGridActorCritic(nn.Module):
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
         h, c = self._run(obs, starts, state)
         return (*self.heads(h), torch.cat([h[-1].detach(), c], dim=-1)) if return_state else self.heads(h)
+
+
+def cell_gate_inputs(obs: torch.Tensor, embed: nn.Embedding, offsets: torch.Tensor, weight: torch.Tensor,
+                     bias: torch.Tensor | None) -> torch.Tensor:
+    """(N, 7, 7, 3) int -> (N, G): ``flatten(embed(obs + offsets)) @ weight^T + bias``, a linear
+    layer (``weight`` (G, 7 x 7 x 3 x E)) on the concatenated cell embeddings, by way of the
+    observations' distinct cell contents where that is cheaper (see the module docstring)."""
+    N, cells = obs.shape[0], obs.shape[1] * obs.shape[2]
+    in_size = weight.shape[1]
+
+    def dense() -> torch.Tensor:
+        x = embed(obs + offsets).flatten(-4)
+        return x @ weight.t() if bias is None else torch.addmm(bias, x, weight.t())
+
+    if N < 256:  # the fixed cost of finding the contents outweighs the saving
+        return dense()
+    # each cell's content as one code, then the distinct codes numbered 0..U-1 (no sort needed)
+    code = ((obs[..., 0] * OBS_VOCAB[1] + obs[..., 1]) * OBS_VOCAB[2] + obs[..., 2]).reshape(N, cells)
+    present = torch.zeros(OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2], dtype=torch.bool, device=obs.device)
+    present[code] = True
+    content_codes = present.nonzero().squeeze(-1)
+    which = (present.cumsum(0) - 1)[code]  # (N, cells) index into content_codes
+    contents = torch.stack([content_codes // (OBS_VOCAB[1] * OBS_VOCAB[2]),
+                            content_codes // OBS_VOCAB[2] % OBS_VOCAB[1], content_codes % OBS_VOCAB[2]], -1)
+    if contents.shape[0] * cells * 2 > in_size:  # too many contents to gain
+        return dense()
+    # per_cell[c, u] = weight[:, cell c] @ concat(embeddings of content u), c-major like the flatten
+    w = weight.view(-1, cells, in_size // cells).transpose(0, 1)  # (cells, G, 3 E)
+    per_cell = (w @ embed(contents + offsets).flatten(1).t()).transpose(1, 2)  # (cells, U, G)
+    U = contents.shape[0]
+    uses = weight.new_zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
+    uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
+    flat = per_cell.reshape(cells * U, -1)
+    return uses @ flat if bias is None else torch.addmm(bias, uses, flat)
