@@ -13,6 +13,7 @@ from coopnav_advisor.experiments import cli
 from coopnav_advisor.experiments.paper import TABLE_A5
 from coopnav_advisor.experiments.report import load_groups, report
 from coopnav_advisor.experiments.spec import Trial
+from coopnav_advisor.experiments.stats import bootstrap_expected_max
 from coopnav_advisor.experiments.sweep import SweepError, run_sweep
 from sweep_helpers import InProcess, read_trials_csv, write_coopnav_spec
 
@@ -72,8 +73,8 @@ def test_table_plots_and_aggregates_of_a_synthetic_sweep(tmp_path):
     out = tmp_path / "sweep"
     _synthetic_sweep(out, values)
     paths = report(out, m=10, reps=200, seed=1)
-    assert [p.name for p in paths] == ["table.md", "expected_max_vs_steps.png", "expected_max_vs_budget.png",
-                                       "aggregates.md"]
+    assert [p.name for p in paths] == ["table.md", "table.csv", "expected_max_vs_steps.png",
+                                       "expected_max_vs_budget.png", "aggregates.md"]
     table = (out / "table.md").read_text().splitlines()
     assert table[2] == "| routine | PD (ours) | paper | LC (ours) | paper |"
     cells = {line.split(" | ")[0].lstrip("| "): line.split(" | ")[1:] for line in table[4:7]}
@@ -85,6 +86,17 @@ def test_table_plots_and_aggregates_of_a_synthetic_sweep(tmp_path):
     best_lc = max(("advisor", "bc", "ppo"), key=lambda r: brute_expected_max(values[("lc", r)], 10))
     assert [c[2].startswith("**") for c in cells.values()] == [r == best_lc for r in ("ppo", "bc", "advisor")]
     assert cells["ADV (`advisor`)"][0].startswith("**")
+    with open(out / "table.csv", newline="") as f:  # the same cells, with the bands the table prints
+        csv_rows = {(r["column"], r["routine"]): r for r in csv.DictReader(f)}
+    for (task, routine), finals in values.items():
+        row = csv_rows[(task, routine)]
+        band = bootstrap_expected_max(finals, 10, 200, 1)
+        assert float(row["expected_max"]) == pytest.approx(brute_expected_max(finals, 10))
+        assert (float(row["band_low"]), float(row["band_high"])) == pytest.approx(band)
+        assert row["paper_in_band"] == str(band.low <= TABLE_A5[task][routine] <= band.high)
+        column = 0 if task == "poisoned_doors" else 2
+        label = {"advisor": "ADV (`advisor`)", "bc": "BC (`bc`)", "ppo": "PPO (`ppo`)"}[routine]
+        assert f"[{band.low:.2f}, {band.high:.2f}] (n=12)" in cells[label][column]
 
     _, groups = load_groups(out)
     steps, table_at = groups[0].rewards_at_steps()

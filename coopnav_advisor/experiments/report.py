@@ -4,8 +4,10 @@ Random-search sweeps (the grid tasks) get the paper's statistics (appendix A.9):
 
 - ``table.md``: Table A.5's layout, routines as rows and tasks as columns. A cell is the expected
   maximum, over m = 10 draws, of the final validation reward, estimated from all n draws of the
-  routine (``stats.expected_max``); the paper's value stands beside it and the best of each
-  column is bold. A cell with fewer than m draws says so instead of a number.
+  routine (``stats.expected_max``), with its 25th-75th percentile bootstrap band; the paper's
+  value stands beside it and the best of each column is bold. A cell with fewer than m draws
+  says so instead of a number. ``table.csv``: the same cells, and whether the paper's value
+  lies in the band.
 - ``expected_max_vs_steps.png`` (Fig. 5): that expected max at every evaluation step, one line
   per routine, with the 25th-75th percentile band of a 500-resample bootstrap.
 - ``expected_max_vs_budget.png``: the expected max of the final reward against m = 1 .. n.
@@ -45,7 +47,7 @@ from coopnav_advisor.experiments.paper import ROUTINE_LABELS, TABLE_A5, TABLE_A5
 from coopnav_advisor.experiments.stats import bootstrap_expected_max, expected_max, expected_max_curve
 from coopnav_advisor.experiments.sweep import TRIALS_CSV, SweepError, load_plan
 
-__all__ = ["report", "load_groups", "Group", "table_markdown", "aggregates_markdown"]
+__all__ = ["report", "load_groups", "Group", "table_markdown", "table_rows", "aggregates_markdown"]
 
 
 @dataclass
@@ -126,29 +128,48 @@ def _title(column: str) -> str:
     return (TASK_TITLES.get(task, task) + (f" {rest}" if rest else "")).strip()
 
 
-def table_markdown(groups: list[Group], m: int = 10) -> str:
+def table_rows(groups: list[Group], m: int = 10, reps: int = 500, seed: int = 0) -> list[dict[str, Any]]:
+    """One row per (column, routine): n, the expected max of m draws and its bootstrap band (the
+    25th-75th percentiles of ``reps`` resamples, as Fig. 5 shades; empty below m draws), the
+    paper's value, and whether it lies in the band."""
+    rows = []
+    for g in groups:
+        paper = TABLE_A5.get(g.task, {}).get(g.routine)
+        row = {"column": g.column, "routine": g.routine, "n": g.n, "expected_max": "", "band_low": "",
+               "band_high": "", "paper": "" if paper is None else paper, "paper_in_band": ""}
+        if g.n >= m:
+            finals = g.final_rewards()
+            band = bootstrap_expected_max(finals, m, reps, seed)
+            row.update(expected_max=expected_max(finals, m), band_low=band.low, band_high=band.high)
+            if paper is not None:
+                row["paper_in_band"] = band.low <= paper <= band.high
+        rows.append(row)
+    return rows
+
+
+def table_markdown(groups: list[Group], m: int = 10, reps: int = 500, seed: int = 0) -> str:
     """Table A.5's layout (see the module docstring)."""
     columns = _columns(groups)
     routines = sorted({g.routine for g in groups}, key=_routine_order)
-    cell: dict[tuple[str, str], Group] = {(g.column, g.routine): g for g in groups}
+    cell = {(r["column"], r["routine"]): r for r in table_rows(groups, m, reps, seed)}
     best = {}
     for column in columns:
-        values = [expected_max(g.final_rewards(), m) for g in groups if g.column == column and g.n >= m]
+        values = [r["expected_max"] for r in cell.values() if r["column"] == column and r["expected_max"] != ""]
         best[column] = max(values) if values else None
     header = ["routine"] + [part for c in columns for part in (f"{_title(c)} (ours)", "paper")]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for routine in routines:
         parts = [ROUTINE_LABELS.get(routine, routine) + f" (`{routine}`)"]
         for column in columns:
-            group = cell.get((column, routine))
-            if group is None:
+            row = cell.get((column, routine))
+            if row is None:
                 parts.append("")
-            elif group.n < m:
-                parts.append(f"n={group.n} < {m}")
+            elif row["expected_max"] == "":
+                parts.append(f"n={row['n']} < {m}")
             else:
-                value = expected_max(group.final_rewards(), m)
-                text = f"{value:.2f}"
-                parts.append((f"**{text}**" if math.isclose(value, best[column]) else text) + f" (n={group.n})")
+                text = f"{row['expected_max']:.2f}"
+                parts.append((f"**{text}**" if math.isclose(row["expected_max"], best[column]) else text)
+                             + f" [{row['band_low']:.2f}, {row['band_high']:.2f}] (n={row['n']})")
             paper = TABLE_A5.get(column.split(" ")[0], {}).get(routine)
             parts.append("" if paper is None else f"{paper:g}")
         lines.append("| " + " | ".join(parts) + " |")
@@ -323,12 +344,19 @@ def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: s
 
 def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps: int, seed: int) -> list[Path]:
     dest.mkdir(parents=True, exist_ok=True)
-    table = table_markdown(groups, m)
+    table = table_markdown(groups, m, reps, seed)
     note = (f"\n\nA cell: expected max over m = {m} random hyperparameter draws of the final validation reward, "
-            "estimated from all n draws (an unbiased U-statistic); paper: appendix Table A.5 (about 300k steps "
-            "on PoisonedDoors, 1M on MiniGrid). Bold: the best of the column.\n")
+            "estimated from all n draws (an unbiased U-statistic), and in brackets its bootstrap band (25th-75th "
+            f"percentiles of {reps} resamples of the n draws, as Fig. 5 shades); paper: appendix Table A.5 (about "
+            "300k steps on PoisonedDoors, 1M on MiniGrid). Bold: the best of the column. `table.csv` has the "
+            "same cells, and whether the paper's value lies in the band.\n")
     (dest / "table.md").write_text(f"# {name}\n\n" + table + note)
-    written = [dest / "table.md",
+    rows = table_rows(groups, m, reps, seed)
+    with open(dest / "table.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    written = [dest / "table.md", dest / "table.csv",
                plot_expected_max_vs_steps(groups, dest / "expected_max_vs_steps.png", m, reps, seed),
                plot_expected_max_vs_budget(groups, dest / "expected_max_vs_budget.png", reps, seed)]
     (dest / "aggregates.md").write_text(f"# {name}: aggregates across tasks\n\n"
