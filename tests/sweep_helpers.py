@@ -25,6 +25,25 @@ def write_spec(path: Path, *, routines=("advisor", "bc"), draws=2, total_steps=4
     return path
 
 
+def write_lighthouse_spec(path: Path, *, view_radius=(1, 3), seeds=(0,)) -> Path:
+    """A 2D-Lighthouse grid of ADVISOR and BC, 800 steps per trial on 4 envs, 8 test episodes."""
+    path.write_text(textwrap.dedent(f"""
+        name = "tiny-lh"
+        task = "lighthouse"
+        [fixed]
+        total_steps = 800
+        num_envs = 4
+        rollout_steps = 50
+        max_steps = 40
+        eval_episodes = 8
+        [grid]
+        method = ["advisor", "bc"]
+        view_radius = {list(view_radius)}
+        seed = {list(seeds)}
+    """))
+    return path
+
+
 def write_coopnav_spec(path: Path, *, name: str, steps: int, grid: str) -> Path:
     """A CoopNav sweep of tiny runs (20 environments, batch 64, 5 evaluation episodes every 500
     steps); ``grid``: the [grid] table's lines."""

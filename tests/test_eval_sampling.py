@@ -3,7 +3,6 @@
 
 import csv
 import json
-import textwrap
 
 import pytest
 
@@ -14,7 +13,7 @@ from coopnav_advisor.experiments.sweep import SweepError, run_sweep
 from coopnav_advisor.experiments.report import report
 from coopnav_advisor.ppo import TrainConfig, train
 from coopnav_advisor.ppo.ppo import VALIDATION_SEED, build_run_model, evaluate, load_checkpoint, sampling_seed
-from sweep_helpers import InProcess
+from sweep_helpers import InProcess, write_lighthouse_spec
 
 
 def test_shared_is_the_validation_seed_and_per_run_is_the_runs_own():
@@ -53,22 +52,6 @@ def test_a_per_run_training_run_evaluates_on_its_own_stream(tmp_path):
     assert logged == pytest.approx(own, abs=1e-9) and own != shared
 
 
-TINY_LIGHTHOUSE = """
-    name = "tiny-lh"
-    task = "lighthouse"
-    [fixed]
-    total_steps = 800
-    num_envs = 4
-    rollout_steps = 50
-    max_steps = 40
-    eval_episodes = 8
-    [grid]
-    method = ["advisor", "bc"]
-    view_radius = [1]
-    seed = [0, 1]
-"""
-
-
 def _final_lengths(out):
     last = {}
     with open(out / "trials.csv", newline="") as f:
@@ -78,8 +61,7 @@ def _final_lengths(out):
 
 
 def test_the_lighthouse_report_retests_final_checkpoints(tmp_path, monkeypatch):
-    spec = tmp_path / "spec.toml"
-    spec.write_text(textwrap.dedent(TINY_LIGHTHOUSE))
+    spec = write_lighthouse_spec(tmp_path / "spec.toml", view_radius=(1,), seeds=(0, 1))
     out = tmp_path / "out"
     run_sweep(spec, out, InProcess(), threads=1, echo=lambda s: None)
     own = _final_lengths(out)

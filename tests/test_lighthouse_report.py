@@ -4,7 +4,6 @@ tiny Lighthouse sweep through the engine."""
 
 import csv
 import json
-import textwrap
 
 import pytest
 
@@ -15,7 +14,7 @@ from coopnav_advisor.experiments.report import report
 from coopnav_advisor.experiments.spec import Trial
 from coopnav_advisor.experiments.sweep import run_sweep
 from coopnav_advisor.grid.lighthouse import optimal_mean_episode_length
-from sweep_helpers import InProcess
+from sweep_helpers import InProcess, write_lighthouse_spec
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -107,21 +106,7 @@ def test_a_trials_csv_with_another_task_is_refused(tmp_path):
 
 
 def test_a_tiny_lighthouse_sweep_reports_table_a1(tmp_path, capsys):
-    spec = tmp_path / "spec.toml"
-    spec.write_text(textwrap.dedent("""
-        name = "tiny-lh"
-        task = "lighthouse"
-        [fixed]
-        total_steps = 800
-        num_envs = 4
-        rollout_steps = 50
-        max_steps = 40
-        eval_episodes = 8
-        [grid]
-        method = ["advisor", "bc"]
-        view_radius = [1, 3]
-        seed = [0]
-    """))
+    spec = write_lighthouse_spec(tmp_path / "spec.toml")
     out = tmp_path / "out"
     run_sweep(spec, out, InProcess(), threads=1, echo=lambda s: None)
     assert cli.main(["report", str(out)]) == 0
