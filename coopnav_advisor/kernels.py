@@ -75,8 +75,7 @@ def _build_name(name: str) -> str:
     is ever reused for another of them."""
     ext = _extension(name)
     key = ext.source.read_bytes() + " ".join([*ext.flags, torch.__version__]).encode()
-    prefix = "coopnav_recurrence" if name == "recurrence" else f"coopnav_{name}"
-    return f"{prefix}_{hashlib.sha1(key).hexdigest()[:10]}"
+    return f"coopnav_{name}_{hashlib.sha1(key).hexdigest()[:10]}"
 
 
 def _import(name: str, library: Path) -> ModuleType:

@@ -3,7 +3,7 @@
 // tests/test_crossing_released_expert.py holds the two equal on every state of many layouts.
 //
 // Why: on a crossing task the expert is asked for its action at every training step. In Python,
-// building the graph of a 25x25 layout takes about 60 ms (a new layout every episode) and a
+// building the graph of a 25x25 layout takes 30-60 ms (a new layout every episode) and a
 // search about 0.5 ms (one per newly visited state); together they were most of a WallCrossing
 // run's environment time. Here both take microseconds.
 //
@@ -17,6 +17,7 @@
 #include <pybind11/pybind11.h>
 
 #include <cstdint>
+#include <stdexcept>
 #include <vector>
 
 namespace py = pybind11;
