@@ -25,7 +25,12 @@ FILES = ("spec.toml", "plan.json", "records.jsonl", "trials.csv")
 def status_markdown(sweep: Path, continue_with: str | None, note: str | None) -> str:
     plan = json.loads((sweep / "plan.json").read_text())
     total = collections.Counter(t["routine"] for t in plan["trials"])
-    records = [json.loads(line) for line in (sweep / "records.jsonl").read_text().splitlines() if line.strip()]
+    records = []
+    for line in (sweep / "records.jsonl").read_text().splitlines():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:  # the driver's line being written right now
+            continue
     done = collections.Counter(r["routine"] for r in records)
     finals = collections.defaultdict(list)
     for r in records:

@@ -90,10 +90,24 @@ def test_the_lighthouse_report_retests_final_checkpoints(tmp_path, monkeypatch):
         assert table[routine] == pytest.approx(sum(lengths) / len(lengths))
     assert "re-tested with evaluation sampling `per_run`" in (tmp_path / "per_run" / "table_a1.md").read_text()
 
-    # a second report reads the tests back instead of running them again
-    monkeypatch.setattr(ppo_module, "evaluate", lambda *a, **k: pytest.fail("re-tested a cached trial"))
+    # a second report reads the tests back; a row sampled otherwise (a changed sampling_seed) is
+    # tested again, and so is everything after a kill that left the cache empty
+    cache = out / "final_tests_per_run.csv"
+    lines = cache.read_text().splitlines()
+    header, first = lines[0].split(","), lines[1].split(",")
+    first[header.index("samples_seed")] = "12345"
+    cache.write_text("\n".join([lines[0], ",".join(first), *lines[2:]]) + "\n")
+    tested = []
+    real_evaluate = ppo_module.evaluate
+    monkeypatch.setattr(ppo_module, "evaluate", lambda *a, **k: tested.append(1) or real_evaluate(*a, **k))
     report(out, report_dir=tmp_path / "again", eval_sampling="per_run")
+    assert len(tested) == 1
     assert (tmp_path / "again" / "table_a1.csv").read_text() == (tmp_path / "per_run" / "table_a1.csv").read_text()
+    cache.write_text("")
+    report(out, report_dir=tmp_path / "again", eval_sampling="per_run")
+    assert len(tested) == 5 and cache.read_text().splitlines()[0] == lines[0]
+    with pytest.raises(SweepError, match="not a report over several"):
+        report([out, out], report_dir=tmp_path / "both", eval_sampling="per_run")
 
 
 def test_eval_sampling_is_refused_for_a_sweep_other_than_lighthouse(tmp_path):

@@ -174,10 +174,12 @@ def test_acting_uses_the_folded_table_and_rebuilds_it_when_the_weights_change():
         first = model._folded
         model.input_projection(obs)
         assert model._folded is first  # the same parameters: the cached table
-    optimizer = torch.optim.Adam(model.parameters(), lr=0.1)
-    model.input_projection(obs).pow(2).sum().backward()  # with gradient: not the table
-    assert model._folded is first
-    optimizer.step()  # moves W_ih and the embeddings in place
+    # an update: a forward with gradient (not by the table, which it drops), then an optimiser
+    # step; the fused Adam moves the weights without bumping their version counters
+    optimizer = torch.optim.Adam(model.parameters(), lr=0.1, fused=True)
+    model.input_projection(obs).pow(2).sum().backward()
+    assert model._folded is None
+    optimizer.step()
     with torch.no_grad():
         torch.testing.assert_close(model.input_projection(obs), dense(), atol=1e-5, rtol=1e-5)
         assert model._folded is not first

@@ -24,7 +24,8 @@ final checkpoint again, on the same validation episodes, with that evaluation sa
 use: a sweep trained with the shared sampling stream, counted as the released test counts, one
 stream per run. Training does not depend on the evaluation's samples, so this is what the same
 sweep run with ``eval_sampling = "per_run"`` would report. The tests are kept in
-``DIR/final_tests_<eval_sampling>.csv`` as they finish; a rerun reads them back.
+``DIR/final_tests_<eval_sampling>.csv`` as they finish, each with the sampling seed it used; a
+rerun reads back the rows whose seed is still the one ``sampling_seed`` gives.
 """
 
 from __future__ import annotations
@@ -84,25 +85,32 @@ def retest_final_checkpoints(out: str | Path, trial_ids: list[str], eval_samplin
     plan = load_plan(out)
     trials = {t.trial_id: t for t in plan["trials"]}
     cache = out / f"final_tests_{eval_sampling}.csv"
+    fields = ["trial_id", "seed", "samples_seed", "mean_episode_length", "mean_return", "success_rate"]
     done: dict[str, float] = {}
-    if cache.is_file():
+    if cache.is_file() and cache.stat().st_size:
         with open(cache, newline="") as f:
-            done = {row["trial_id"]: float(row["mean_episode_length"]) for row in csv.DictReader(f)}
+            reader = csv.DictReader(f)
+            if reader.fieldnames != fields:
+                raise SweepError(f"{cache} is not a re-test cache of this version (columns {reader.fieldnames}); "
+                                 "delete it to re-test")
+            # a row counts only if it was sampled as sampling_seed samples today
+            done = {row["trial_id"]: float(row["mean_episode_length"]) for row in reader
+                    if int(row["samples_seed"]) == sampling_seed(eval_sampling, int(row["seed"]))}
     todo = [t for t in trial_ids if t not in done]
-    fields = ["trial_id", "seed", "mean_episode_length", "mean_return", "success_rate"]
-    new_file = not cache.is_file()
+    new_file = not cache.is_file() or not cache.stat().st_size
     with open(cache, "a", newline="") as f:
         writer = csv.DictWriter(f, fields, lineterminator="\n")
         if new_file:
             writer.writeheader()
+            f.flush()
         for trial_id in tqdm(todo, desc=f"re-testing final checkpoints ({eval_sampling})", disable=not (progress and todo)):
             path = out / plan.get("runs", "runs") / trials[trial_id].dir_name / "checkpoints" / "final.pt"
             model, cfg = load_checkpoint(path)
             cfg = replace(cfg, eval_sampling=eval_sampling)
+            samples_seed = sampling_seed(cfg.eval_sampling, cfg.seed)
             result = evaluate(model, cfg.task, cfg.env_kwargs(validation=True), cfg.eval_episodes,
-                              lighthouse_goals=cfg.lighthouse_test_goals,
-                              samples_seed=sampling_seed(cfg.eval_sampling, cfg.seed))
-            writer.writerow({"trial_id": trial_id, "seed": cfg.seed, **result})
+                              lighthouse_goals=cfg.lighthouse_test_goals, samples_seed=samples_seed)
+            writer.writerow({"trial_id": trial_id, "seed": cfg.seed, "samples_seed": samples_seed, **result})
             f.flush()  # a killed re-test keeps what it finished
             done[trial_id] = result["mean_episode_length"]
     return {t: done[t] for t in trial_ids}

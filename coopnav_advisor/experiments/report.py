@@ -147,11 +147,12 @@ def table_rows(groups: list[Group], m: int = 10, reps: int = 500, seed: int = 0)
     return rows
 
 
-def table_markdown(groups: list[Group], m: int = 10, reps: int = 500, seed: int = 0) -> str:
-    """Table A.5's layout (see the module docstring)."""
+def table_markdown(groups: list[Group], m: int = 10, reps: int = 500, seed: int = 0,
+                   rows: list[dict[str, Any]] | None = None) -> str:
+    """Table A.5's layout (see the module docstring); ``rows``: ``table_rows``' result, if at hand."""
     columns = _columns(groups)
     routines = sorted({g.routine for g in groups}, key=_routine_order)
-    cell = {(r["column"], r["routine"]): r for r in table_rows(groups, m, reps, seed)}
+    cell = {(r["column"], r["routine"]): r for r in (rows or table_rows(groups, m, reps, seed))}
     best = {}
     for column in columns:
         values = [r["expected_max"] for r in cell.values() if r["column"] == column and r["expected_max"] != ""]
@@ -298,6 +299,8 @@ def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500,
     if not isinstance(out, (str, Path)):
         outs = [Path(o) for o in out]
         if len(outs) > 1:
+            if eval_sampling is not None:
+                raise SweepError("eval_sampling re-tests one Lighthouse sweep at a time, not a report over several")
             return _merged_report(outs, m, reps, seed, report_dir)
         out = outs[0]
     out = Path(out)
@@ -344,14 +347,14 @@ def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: s
 
 def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps: int, seed: int) -> list[Path]:
     dest.mkdir(parents=True, exist_ok=True)
-    table = table_markdown(groups, m, reps, seed)
+    rows = table_rows(groups, m, reps, seed)
+    table = table_markdown(groups, m, rows=rows)
     note = (f"\n\nA cell: expected max over m = {m} random hyperparameter draws of the final validation reward, "
             "estimated from all n draws (an unbiased U-statistic), and in brackets its bootstrap band (25th-75th "
-            f"percentiles of {reps} resamples of the n draws, as Fig. 5 shades); paper: appendix Table A.5 (about "
+            f"percentiles of {reps} resamples of the n draws, the kind of band Fig. 5 shades); paper: appendix Table A.5 (about "
             "300k steps on PoisonedDoors, 1M on MiniGrid). Bold: the best of the column. `table.csv` has the "
             "same cells, and whether the paper's value lies in the band.\n")
     (dest / "table.md").write_text(f"# {name}\n\n" + table + note)
-    rows = table_rows(groups, m, reps, seed)
     with open(dest / "table.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")
         writer.writeheader()

@@ -3,9 +3,9 @@
 // tests/test_crossing_released_expert.py holds the two equal on every state of many layouts.
 //
 // Why: on a crossing task the expert is asked for its action at every training step. In Python,
-// building the graph of a 25x25 layout takes 30-60 ms (a new layout every episode) and a
-// search about 0.5 ms (one per newly visited state); together they were most of a WallCrossing
-// run's environment time. Here both take microseconds.
+// building the graph of a 25x25 layout takes 7-50 ms (a new layout every episode) and a search
+// 0.1-0.5 ms (one per newly visited state); together they were most of a WallCrossing run's
+// environment time. Here a build takes about a millisecond and a search a few microseconds.
 //
 // The graph is the released builder's: nodes (x, y, r) numbered (x * H + y) * 4 + r, added in
 // that order; a node of a walkable cell, when added, is joined both ways (where one action

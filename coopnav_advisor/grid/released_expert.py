@@ -19,11 +19,11 @@ offsets (-1, 0, 0), (0, -1, 0), (0, 0, -1), (1, 0, 0), (0, 1, 0), (0, 0, 1) in t
 is a left or right turn in place, or forward to the next cell in the facing direction. Wall and
 lava nodes get no edges. Each goal state also points to the joined goal node.
 
-A search costs about 0.1-1 ms in Python and building a 25x25 layout's graph about 30-60 ms (a new
-layout every episode), so actions are cached per state for the layout's lifetime, and
+A search costs about 0.1-1 ms in Python and building a 25x25 layout's graph 7-50 ms (a new layout
+every episode), so actions are cached per state for the layout's lifetime, and
 ``released_expert(types)``, what the crossing tasks use, runs the same graph and search compiled
-(``released_expert.cpp``, ``coopnav_advisor.kernels``) where the extension is available: about
-15x faster. ``ReleasedExpert`` stays the reference and the fallback.
+(``released_expert.cpp``, ``coopnav_advisor.kernels``) where the extension is available: builds
+about 10x and searches about 25x faster. ``ReleasedExpert`` stays the reference and the fallback.
 """
 
 from __future__ import annotations

@@ -78,6 +78,7 @@ class MiniGridActorCritic(nn.Module):
         if not torch.is_grad_enabled():  # acting (rollouts, evaluation): the folded table
             return F.embedding_bag(obs.reshape(obs.shape[0], -1) + self.folded_offsets, self.folded_table(),
                                    mode="sum") + (lstm.bias_ih_l0 + lstm.bias_hh_l0)
+        self._folded = None  # a forward with gradient comes before every update: act on a fresh table
         return cell_gate_inputs(obs, self.embed, self.offsets, lstm.weight_ih_l0, lstm.bias_ih_l0 + lstm.bias_hh_l0)
 
     def folded_table(self) -> torch.Tensor:
@@ -85,11 +86,15 @@ class MiniGridActorCritic(nn.Module):
         in cell c adds to the gate inputs, ``W_ih[:, (c, k)] @ embed(v)``; an observation's gate
         inputs are the sum of the 147 rows its cells select (``folded_offsets``).
 
-        Built without gradient, once per parameter change: the parameters' version counters (bumped
-        by every in-place change: an optimiser step, ``load_state_dict``) are its cache key.
+        Built without gradient and kept until the parameters may have changed: until the next
+        forward with gradient (every update starts with one; an optimiser step need not bump a
+        version counter: the fused Adam does not), or until a parameter is replaced or changed in
+        place through autograd's eyes (``load_state_dict``, the default Adam: its version counter
+        moves). Writes through ``.data`` are not seen; call ``input_projection`` with gradient, or
+        set ``_folded = None``, after such surgery.
         """
         lstm, table = self.lstm, self.embed.weight
-        key = (lstm.weight_ih_l0._version, table._version, lstm.weight_ih_l0.data_ptr(), table.data_ptr())
+        key = tuple((id(p), p.data_ptr(), p._version) for p in (lstm.weight_ih_l0, table))
         if self._folded is None or self._folded[0] != key:
             with torch.no_grad():
                 w = lstm.weight_ih_l0.view(lstm.weight_ih_l0.shape[0], -1, 3, table.shape[1])  # (4H, cells, 3, E)
