@@ -93,7 +93,7 @@ def test_table_plots_and_aggregates_of_a_synthetic_sweep(tmp_path):
         band = bootstrap_expected_max(finals, 10, 200, 1)
         assert float(row["expected_max"]) == pytest.approx(brute_expected_max(finals, 10))
         assert (float(row["band_low"]), float(row["band_high"])) == pytest.approx(band)
-        assert row["paper_in_band"] == str(band.low <= TABLE_A5[task][routine] <= band.high)
+        assert row["paper_in_band"] == str(band.low - 0.005 <= TABLE_A5[task][routine] <= band.high + 0.005)
         column = 0 if task == "poisoned_doors" else 2
         label = {"advisor": "ADV (`advisor`)", "bc": "BC (`bc`)", "ppo": "PPO (`ppo`)"}[routine]
         assert f"[{band.low:.2f}, {band.high:.2f}] (n=12)" in cells[label][column]

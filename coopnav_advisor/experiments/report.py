@@ -128,10 +128,14 @@ def _title(column: str) -> str:
     return (TASK_TITLES.get(task, task) + (f" {rest}" if rest else "")).strip()
 
 
+#: Table A.5 prints two decimals, so a printed value stands for an interval of this half-width.
+PAPER_ROUNDING = 0.005
+
+
 def table_rows(groups: list[Group], m: int = 10, reps: int = 500, seed: int = 0) -> list[dict[str, Any]]:
     """One row per (column, routine): n, the expected max of m draws and its bootstrap band (the
     25th-75th percentiles of ``reps`` resamples, as Fig. 5 shades; empty below m draws), the
-    paper's value, and whether it lies in the band."""
+    paper's value, and whether it lies in the band (give or take the paper's rounding)."""
     rows = []
     for g in groups:
         paper = TABLE_A5.get(g.task, {}).get(g.routine)
@@ -141,8 +145,8 @@ def table_rows(groups: list[Group], m: int = 10, reps: int = 500, seed: int = 0)
             finals = g.final_rewards()
             band = bootstrap_expected_max(finals, m, reps, seed)
             row.update(expected_max=expected_max(finals, m), band_low=band.low, band_high=band.high)
-            if paper is not None:
-                row["paper_in_band"] = band.low <= paper <= band.high
+            if paper is not None:  # the paper prints two decimals: its value stands for +-0.005
+                row["paper_in_band"] = band.low - PAPER_ROUNDING <= paper <= band.high + PAPER_ROUNDING
         rows.append(row)
     return rows
 
@@ -185,10 +189,15 @@ def _panels(count: int, title_height: float = 4.0):
 
     cols = min(count, 3)
     rows = math.ceil(count / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, title_height * rows), squeeze=False)
+    # each panel's legend sits to its right, outside the curves
+    fig, axes = plt.subplots(rows, cols, figsize=(7.4 * cols, title_height * rows), squeeze=False)
     for ax in axes.flat[count:]:
         ax.set_visible(False)
     return plt, fig, list(axes.flat[:count])
+
+
+def _legend_outside(ax) -> None:
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
 
 
 def plot_expected_max_vs_steps(groups: list[Group], path: Path, m: int = 10, reps: int = 500, seed: int = 0) -> Path:
@@ -208,7 +217,7 @@ def plot_expected_max_vs_steps(groups: list[Group], path: Path, m: int = 10, rep
         ax.set_ylabel(f"expected max validation reward, {m} draws")
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+            _legend_outside(ax)
         else:
             ax.text(0.5, 0.5, f"no routine has {m} finished draws yet", ha="center", transform=ax.transAxes)
     fig.tight_layout()
@@ -233,7 +242,7 @@ def plot_expected_max_vs_budget(groups: list[Group], path: Path, reps: int = 500
         ax.set_xlabel("hyperparameter draws m")
         ax.set_ylabel("expected max final validation reward")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        _legend_outside(ax)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -353,7 +362,7 @@ def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps
             "estimated from all n draws (an unbiased U-statistic), and in brackets its bootstrap band (25th-75th "
             f"percentiles of {reps} resamples of the n draws, the kind of band Fig. 5 shades); paper: appendix Table A.5 (about "
             "300k steps on PoisonedDoors, 1M on MiniGrid). Bold: the best of the column. `table.csv` has the "
-            "same cells, and whether the paper's value lies in the band.\n")
+            "same cells, and whether the paper's value lies in the band, give or take its rounding (0.005).\n")
     (dest / "table.md").write_text(f"# {name}\n\n" + table + note)
     with open(dest / "table.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")
