@@ -14,7 +14,7 @@ Rules, the same for every field:
 - ``--total-steps`` for ``total_steps``; a field with ``metadata={"positional": True}`` is a
   positional argument instead. A field without a default is required.
 - The type comes from the annotation: ``int``, ``float`` (``inf`` parses; write ``--flag=-inf`` for minus infinity),
-  ``str``, ``bool`` (``--flag true|false``, also 1/0 and yes/no), ``Optional[X]`` (``none``
+  ``str``, ``bool`` (``--flag true|false``, also 1/0 and yes/no; ``--flag`` alone is true), ``Optional[X]`` (``none``
   gives None), ``Literal[...]`` (its values become the choices), ``list[X]`` (one or more
   values: ``--seeds 0 1 2``).
 - Help comes from, in order: ``metadata["help"]``, a string literal right below the field (an
@@ -139,6 +139,8 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type, *, exclu
             base = type(kwargs["choices"][0])
         if base is bool:
             parse, kwargs["metavar"] = parse_bool, "{true,false}"
+            if not optional:  # ``--flag`` alone means true
+                kwargs.update(nargs="?", const=True)
         elif base in (int, float, str):
             parse = base
         else:

@@ -44,6 +44,8 @@ def test_defaults_and_types():
     assert parse(["a.toml", "--rate=-inf"]).rate == -math.inf
     assert parse(["a.toml", "--limit", "none"]).limit is None
     assert parse(["a.toml", "--verbose", "0"]).verbose is False
+    assert parse(["a.toml", "--verbose"]).verbose is True  # a bool flag alone is true
+    assert parse(["a.toml", "--verbose", "--jobs", "3"]).verbose is True
     assert parse(["a.toml", "--address", "10.0.0.1:6379"]).address == "10.0.0.1:6379"
 
 
@@ -67,7 +69,7 @@ def test_help_from_every_kind_of_field_doc(capsys):
     for expected in ["Options of a made-up tool.", "the spec file", "where to write (a trailing comment) (default: runs)",
                      "how many at once (from the class docstring) (default: 2)",
                      "Steps per second at most (an attribute docstring). (default: inf)",
-                     "None: no limit (default: None)", "--verbose {true,false}", "{fast,slow}"]:
+                     "None: no limit (default: None)", "--verbose [{true,false}]", "{fast,slow}"]:
         assert expected in text
 
 
