@@ -31,8 +31,9 @@ def test_the_fig_a6_spec_is_every_method_at_every_visibility_plus_advisor_at_alp
     spec = load_spec(SPECS / "coopnav_fig_a6.toml")
     trials = spec.trials()
     assert len(trials) == 84 and len({t.trial_id for t in trials}) == 84
-    expected = [(m, {"steps": 1_500_000, "visibility": v, "seed": s}) for m in METHODS for v in VISIBILITIES
-                for s in range(4)]
+    # seed by seed, so that a partial sweep has every panel at one seed
+    expected = [(m, {"steps": 1_500_000, "visibility": v, "seed": s}) for s in range(4) for m in METHODS
+                for v in VISIBILITIES]
     expected += [("advisor", {"steps": 1_500_000, "visibility": 1.6, "alpha": 0.01, "seed": s}) for s in range(4)]
     assert [(t.routine, dict(t.params)) for t in trials] == expected
     assert {t.task for t in trials} == {"coopnav"}
