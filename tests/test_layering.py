@@ -31,7 +31,6 @@ LEARNING = ("torch", "coopnav_advisor.maddpg", "coopnav_advisor.ppo", "coopnav_a
     ("envs", LEARNING),
     ("grid", LEARNING),
     ("losses.py", ("coopnav_advisor", "numpy")),
-    ("critics", ("coopnav_advisor",)),
     ("maddpg", ("coopnav_advisor.ppo",)),
     ("ppo", ("coopnav_advisor.maddpg",)),
     ("actors.py", ("coopnav_advisor.maddpg", "coopnav_advisor.ppo")),
@@ -47,3 +46,15 @@ def test_imports_flow_one_way(sub, forbidden):
     for path in modules(sub):
         bad = {name for name in imports_of(path) for f in forbidden if name == f or name.startswith(f + ".")}
         assert not bad, f"{path.relative_to(PACKAGE.parent)} imports {sorted(bad)}"
+
+
+def test_critics_import_nothing_of_the_project_but_its_compiled_code():
+    for path in modules("critics"):
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(alias.name for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names.update(f"{node.module}.{alias.name}" for alias in node.names)
+        project = {name for name in names if name.split(".")[0] == "coopnav_advisor"}
+        assert project <= {"coopnav_advisor.kernels"}, f"{path.relative_to(PACKAGE.parent)} imports {sorted(project)}"

@@ -5,7 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from .graph_ops import graph_conv, max_over_agents  # its own part: critics import nothing else of the project
+from . import compiled  # the compiled PIC critic; beside coopnav_advisor.kernels, critics import nothing of the project
+from .graph_ops import graph_conv, max_over_agents
 
 __all__ = ["MLPCritic", "PICCritic", "ReleasedPICCritic", "make_critic"]
 CRITICS = ("pic", "mlp", "pic_released")
@@ -57,7 +58,8 @@ class PICCritic(nn.Module):
 
     Each agent's node holds ``[obs_i, action_i]``; two graph convolutions of ``hidden`` units on
     the fully connected graph, then max (or mean) pooling make the value the same for every
-    ordering of the agents.
+    ordering of the agents. With max pooling on float32 inputs it runs compiled
+    (:mod:`coopnav_advisor.critics.compiled`), elsewhere as the Python below.
     """
 
     def __init__(self, num_agents: int, obs_dim: int, action_dim: int, hidden: int = 128,
@@ -76,7 +78,10 @@ class PICCritic(nn.Module):
         self.value.bias.data.mul_(0.1)
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        h = self.gc1(torch.cat([obs, actions], dim=-1))
+        x = torch.cat([obs, actions], dim=-1)
+        if self.pool == "max" and compiled.usable(x):
+            return compiled.compiled_pic_forward(self, x)  # the same function, in one pass per layer
+        h = self.gc1(x)
         if self.pool == "max":
             # max_i relu(z_i) = relu(max_i z_i): one ReLU per sample instead of one per agent
             pooled = torch.relu(max_over_agents(self.gc2(h, relu=False)))
