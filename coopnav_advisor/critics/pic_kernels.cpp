@@ -56,6 +56,41 @@ inline void for_samples(int64_t M, const F& f) {
   });
 }
 
+// mean (M, D) of rows (M*N, D) over the N agents of each sample (ATen's mean over a middle dim of
+// 3 is a strided reduction, several times slower).
+Tensor mean_over_agents(const Tensor& rows, int64_t M, int64_t N) {
+  const int64_t D = rows.size(1);
+  Tensor mean = at::empty({M, D}, rows.options());
+  const float* x = rows.data_ptr<float>();
+  float* out = mean.data_ptr<float>();
+  const Vec inv_n(1.0f / static_cast<float>(N));
+  for_samples(M, [&](int64_t m) {
+    for_chunks(D, [&](int64_t j, int count) {
+      Vec sum = Vec::loadu(x + m * N * D + j, count);
+      for (int64_t i = 1; i < N; ++i) sum = sum + Vec::loadu(x + (m * N + i) * D + j, count);
+      (sum * inv_n).store(out + m * D + j, count);
+    });
+  });
+  return mean;
+}
+
+// grad_pooled (M, H): q = relu(pooled) Wv^T + bv back to pooled, grad_q[m] * Wv where pooled > 0.
+Tensor value_backward(const Tensor& grad_q, const Tensor& wv, const Tensor& pooled) {
+  const int64_t M = pooled.size(0), H = pooled.size(1);
+  Tensor grad_pooled = at::empty({M, H}, pooled.options());
+  const float *g = grad_q.data_ptr<float>(), *w = wv.data_ptr<float>(), *p = pooled.data_ptr<float>();
+  float* out = grad_pooled.data_ptr<float>();
+  const Vec zero(0.0f);
+  for_samples(M, [&](int64_t m) {
+    const Vec gm(g[m]);
+    for_chunks(H, [&](int64_t j, int count) {
+      const Vec active = Vec::loadu(p + m * H + j, count) > zero;
+      Vec::blendv(zero, gm * Vec::loadu(w + j, count), active).store(out + m * H + j, count);
+    });
+  });
+  return grad_pooled;
+}
+
 // h1 (M*N, H) holds x W1s^T on entry; on exit relu(h1 + p1 per sample); mean (M, H) its mean
 // over the N agents of each sample.
 void add_relu_and_mean(Tensor& h1, const Tensor& p1, Tensor& mean, int64_t N) {
@@ -163,7 +198,7 @@ std::vector<Tensor> pic_forward(const Tensor& x, const Tensor& w1s, const Tensor
                   wv.sizes() == at::IntArrayRef({1, H}) && bv.numel() == 1,
               "pic_forward: weight shapes do not fit x (", M, ", ", N, ", ", D, ") and ", H, " hidden units");
   const Tensor rows = x.view({M * N, D});
-  const Tensor mean_x = x.mean(1);
+  const Tensor mean_x = mean_over_agents(rows, M, N);
   const Tensor p1 = at::addmm(b1, mean_x, w1p.t());
   Tensor h1 = at::mm(rows, w1s.t());
   Tensor mean_h1 = at::empty({M, H}, x.options());
@@ -188,8 +223,7 @@ std::vector<Tensor> pic_backward(const Tensor& grad_q, const Tensor& x, const Te
                   pooled.numel() == M * H && mean_h1.numel() == M * H && mean_x.numel() == M * D,
               "pic_backward: saved tensors do not fit x");
   const Tensor gq = grad_q.reshape({M, 1});
-  const Tensor relu_pooled = at::relu(pooled);
-  const Tensor grad_pooled = at::mm(gq, wv).mul_(pooled.gt(0));  // (M, H) at the max, before the ReLU
+  const Tensor grad_pooled = value_backward(gq.contiguous(), wv, pooled);  // (M, H) at the max, before the ReLU
   const Tensor grad_z2 = scatter_to_maximal(grad_pooled, z2, p2, pooled, N);  // (M*N, H)
   // layer 2's per-sample term p2 = mean_h1 W2p^T + b2 reaches every agent: its gradient is the
   // sum over agents of grad_z2, which is grad_pooled
@@ -209,7 +243,7 @@ std::vector<Tensor> pic_backward(const Tensor& grad_q, const Tensor& x, const Te
     g_w2s = at::mm(grad_z2.t(), h1);
     g_b2 = grad_pooled.sum(0);
     g_w2p = at::mm(grad_pooled.t(), mean_h1);
-    g_wv = at::mm(gq.t(), relu_pooled);
+    g_wv = at::mm(gq.t(), at::relu(pooled));
     g_bv = gq.sum(0);
   }
   return {grad_x, g_w1s, g_b1, g_w1p, g_w2s, g_b2, g_w2p, g_wv, g_bv};
