@@ -10,6 +10,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from coopnav_advisor import kernels
+
 ACTION_DIM = 5
 
 
@@ -52,7 +54,10 @@ class Actor(nn.Module):
         return rows.view(*obs.shape[:-1], rows.shape[-1])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self._unflatten(self.head(self._features(obs)), obs)
+        rows = obs.reshape(-1, obs.shape[-1])
+        if rows.dtype == torch.float32 and rows.device.type == "cpu" and kernels.compiled("networks") is not None:
+            return self._unflatten(_compiled_mlp(self, rows.contiguous()), obs)  # the same function, fused
+        return self._unflatten(self.head(self.body(rows)), obs)
 
     def forward_with_aux(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.aux is None:
@@ -63,6 +68,32 @@ class Actor(nn.Module):
     def main_state_dict(self) -> dict[str, torch.Tensor]:
         """The weights of the acting policy alone (no auxiliary head): what a checkpoint ships."""
         return {k: v for k, v in self.state_dict().items() if not k.startswith("aux.")}
+
+
+class _CompiledMLP(torch.autograd.Function):
+    """The actor's three layers as one compiled forward and backward (``networks_kernels.cpp``):
+    each hidden layer's bias and ReLU in one pass after its product, and in the backward its mask
+    and bias gradient in one; one autograd node instead of six."""
+
+    @staticmethod
+    def forward(ctx, x, w1, b1, w2, b2, w3, b3):
+        ctx.module = kernels.compiled("networks")
+        logits, h1, h2 = ctx.module.mlp_forward(x, w1, b1, w2, b2, w3, b3)
+        ctx.save_for_backward(x, w1, w2, w3, h1, h2)
+        return logits
+
+    @staticmethod
+    def backward(ctx, grad):
+        grads = ctx.module.mlp_backward(grad.contiguous(), *ctx.saved_tensors, ctx.needs_input_grad[0])
+        return tuple(g if needed else None for g, needed in zip(grads, ctx.needs_input_grad))
+
+
+def _compiled_mlp(actor: Actor, rows: torch.Tensor) -> torch.Tensor:
+    layers = (actor.body[0], actor.body[2], actor.head)
+    weights = [t for layer in layers for t in (layer.weight, layer.bias)]
+    if torch.is_grad_enabled() and (rows.requires_grad or any(w.requires_grad for w in weights)):
+        return _CompiledMLP.apply(rows, *weights)
+    return kernels.compiled("networks").mlp_forward(rows, *weights)[0]  # acting: nothing to differentiate
 
 
 def action_softmax(logits: torch.Tensor) -> torch.Tensor:

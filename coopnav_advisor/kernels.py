@@ -7,9 +7,9 @@ Three hot spots are written twice, in Python (the reference, and the fallback) a
   per step (``coopnav_advisor.ppo.kernels`` says more);
 - ``"released_expert"`` (``grid/released_expert.cpp``): the released crossing expert's graph and
   search of ``coopnav_advisor.grid.released_expert``, which the crossing tasks query at every step.
-- ``"pic_critic"`` (``critics/pic_kernels.cpp``): the CoopNav PIC critic's forward and backward
-  passes (``coopnav_advisor.critics.compiled``), its matrix products with one fused pass between
-  each two of them.
+- ``"networks"`` (``networks_kernels.cpp``): the forward and backward passes of the CoopNav actor
+  and PIC critic (``coopnav_advisor.actors``, ``coopnav_advisor.critics.compiled``), their
+  matrix products with one fused pass between each two of them.
 
 An extension is compiled with ``torch.utils.cpp_extension`` the first time it is used (once per
 machine, source and torch version: about a minute for the recurrences, 20 s for the expert) into
@@ -64,9 +64,9 @@ EXTENSIONS = {
                             True, "recurrence loops"),
     "released_expert": Extension(_HERE / "grid" / "released_expert.cpp", ("-O3",), False,
                                  "released crossing expert"),
-    "pic_critic": Extension(_HERE / "critics" / "pic_kernels.cpp",
-                            ("-O3", "-mavx2", "-mfma", "-DCPU_CAPABILITY_AVX2", "-DCPU_CAPABILITY=AVX2"), True,
-                            "PIC critic"),
+    "networks": Extension(_HERE / "networks_kernels.cpp",
+                          ("-O3", "-mavx2", "-mfma", "-DCPU_CAPABILITY_AVX2", "-DCPU_CAPABILITY=AVX2"), True,
+                          "CoopNav networks"),
 }
 
 

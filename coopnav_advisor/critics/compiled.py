@@ -4,7 +4,7 @@
 extension built: ``coopnav_advisor.kernels``), and its Python form elsewhere. Both
 compute the same function; the compiled one does each layer's elementwise work (bias, ReLU, the
 mean over agents, the max and its gradient) in one pass between the matrix products, and is one
-autograd node instead of about fifteen. ``pic_kernels.cpp`` has the equations;
+autograd node instead of about fifteen. ``coopnav_advisor/networks_kernels.cpp`` has the equations;
 ``tests/test_compiled_critic.py`` compares the two forms, values and gradients.
 """
 
@@ -20,13 +20,13 @@ __all__ = ["compiled_pic_forward", "usable"]
 def usable(x: torch.Tensor) -> bool:
     """Whether the compiled critic takes ``x`` (the critic's (batch, agents, features) input)."""
     return (x.dim() == 3 and x.shape[1] >= 2 and x.dtype == torch.float32 and x.device.type == "cpu"
-            and kernels.compiled("pic_critic") is not None)
+            and kernels.compiled("networks") is not None)
 
 
 class _CompiledPIC(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, w1s, b1, w1p, w2s, b2, w2p, wv, bv):
-        ctx.module = kernels.compiled("pic_critic")
+        ctx.module = kernels.compiled("networks")
         q, *saved = ctx.module.pic_forward(x, w1s, b1, w1p, w2s, b2, w2p, wv, bv)
         ctx.save_for_backward(x, w1s, w1p, w2s, w2p, wv, *saved)
         return q
@@ -46,4 +46,4 @@ def compiled_pic_forward(critic, x: torch.Tensor) -> torch.Tensor:
     x = x.contiguous()
     if torch.is_grad_enabled() and (x.requires_grad or any(w.requires_grad for w in weights)):
         return _CompiledPIC.apply(x, *weights)
-    return kernels.compiled("pic_critic").pic_forward(x, *weights)[0]  # nothing to differentiate
+    return kernels.compiled("networks").pic_forward(x, *weights)[0]  # nothing to differentiate

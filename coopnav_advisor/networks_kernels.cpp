@@ -1,22 +1,23 @@
-// The PIC critic (coopnav_advisor/critics/__init__.py, PICCritic with max pooling) as one forward
-// and one backward pass, for coopnav_advisor/critics/compiled.py.
+// The CoopNav networks' forward and backward passes: the actor MLP (coopnav_advisor/actors.py) and the PIC critic with max pooling
+// (coopnav_advisor/critics/__init__.py, PICCritic, through coopnav_advisor/critics/compiled.py).
 //
 // Why: on a CPU a MADDPG update spends about half its time outside its matrix products, in
 // elementwise passes over the (batch x agents, hidden) activations and in per-operation overhead.
-// Here the critic's matrix products are the same ATen products, and everything between them is
-// one pass per layer that does all of that layer's elementwise work at once:
+// Here the matrix products are the same ATen products, and everything between two of them is one
+// pass that does all of that layer's elementwise work at once:
 //
-//   forward   h1 = relu(x W1s^T + mean_agents(x) W1p^T + b1), and mean_agents(h1), in one pass;
-//             z2 = h1 W2s^T + mean_agents(h1) W2p^T + b2, max over agents and its arg, in one pass;
-//             q = relu(max) Wv^T + bv.
-//   backward  the max's gradient scattered to the maximal agents in one pass (split evenly among
-//             ties, as torch.amax's gradient); the first layer's ReLU mask, the mean's broadcast
-//             gradient and the sum over agents, in one pass.
+//   actor     h = relu(x W^T + b) per hidden layer in one pass after its product; backward, the
+//             ReLU mask and the bias gradient (a sum over rows) in one pass.
+//   critic    forward: h1 = relu(x W1s^T + mean_agents(x) W1p^T + b1), and mean_agents(h1), in one
+//             pass; z2 = h1 W2s^T + mean_agents(h1) W2p^T + b2 and its max over agents in one pass;
+//             q = relu(max) Wv^T + bv. Backward: the max's gradient scattered to the maximal agents
+//             in one pass (split evenly among ties, as torch.amax's gradient); the first layer's
+//             ReLU mask, the mean's broadcast gradient and the sum over agents, in one pass.
 //
 // Every loop is written with ATen's Vectorized<float> (AVX2), branch-free: a ReLU mask or the
-// agents at the max select lanes, they do not branch.
-// The Python form (graph_ops.py and PICCritic.forward) stays the reference:
-// tests/test_compiled_critic.py holds the two equal to float rounding, values and gradients.
+// agents at the max select lanes, they do not branch. The Python forms stay the reference and the
+// fallback: tests/test_compiled_networks.py holds the two equal to float rounding, values and
+// gradients.
 
 #include <torch/extension.h>
 
@@ -182,7 +183,88 @@ void relu_backward_and_sum(Tensor& g, const Tensor& grad_mean, const Tensor& h1,
   });
 }
 
+// h (R, H) holds x W^T on entry; on exit relu(h + b).
+void add_bias_relu(Tensor& h, const Tensor& bias) {
+  const int64_t R = h.size(0), H = h.size(1);
+  float* out = h.data_ptr<float>();
+  const float* b = bias.data_ptr<float>();
+  const Vec zero(0.0f);
+  at::parallel_for(0, R, 4 * kGrain, [&](int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      for_chunks(H, [&](int64_t j, int count) {
+        float* row = out + r * H + j;
+        at::vec::maximum(Vec::loadu(row, count) + Vec::loadu(b + j, count), zero).store(row, count);
+      });
+    }
+  });
+}
+
+constexpr int64_t kRowBlock = 256;  // rows per partial bias sum: the same sums whatever the threads
+
+// g (R, H) holds a hidden layer's output gradient on entry; on exit its pre-activation gradient
+// (0 where the layer's output h is not positive). Returns that gradient's sum over rows (the bias's).
+Tensor relu_backward_and_bias(Tensor& g, const Tensor& h) {
+  const int64_t R = g.size(0), H = g.size(1), blocks = (R + kRowBlock - 1) / kRowBlock;
+  Tensor partial = at::zeros({std::max<int64_t>(blocks, 1), H}, g.options());
+  float* gr = g.data_ptr<float>();
+  const float* hr = h.data_ptr<float>();
+  float* part = partial.data_ptr<float>();
+  const Vec zero(0.0f);
+  at::parallel_for(0, blocks, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t block = begin; block < end; ++block) {
+      const int64_t first = block * kRowBlock, last = std::min(R, first + kRowBlock);
+      for_chunks(H, [&](int64_t j, int count) {
+        Vec total = zero;
+        for (int64_t r = first; r < last; ++r) {
+          float* row = gr + r * H + j;
+          const Vec v = Vec::blendv(zero, Vec::loadu(row, count), Vec::loadu(hr + r * H + j, count) > zero);
+          v.store(row, count);
+          total = total + v;
+        }
+        total.store(part + block * H + j, count);
+      });
+    }
+  });
+  return partial.sum(0);
+}
+
 }  // namespace
+
+// The actor MLP x (R, D) -> relu -> relu -> logits (R, A). Returns logits and what the backward
+// pass reads: h1 and h2 (R, H), the hidden layers' outputs.
+std::vector<Tensor> mlp_forward(const Tensor& x, const Tensor& w1, const Tensor& b1, const Tensor& w2,
+                                const Tensor& b2, const Tensor& w3, const Tensor& b3) {
+  check_inputs("mlp_forward", {x, w1, b1, w2, b2, w3, b3});
+  TORCH_CHECK(x.dim() == 2, "mlp_forward: x must be (rows, features)");
+  const int64_t D = x.size(1), H = w1.size(0), A = w3.size(0);
+  TORCH_CHECK(w1.sizes() == at::IntArrayRef({H, D}) && b1.numel() == H && w2.sizes() == at::IntArrayRef({H, H}) &&
+                  b2.numel() == H && w3.sizes() == at::IntArrayRef({A, H}) && b3.numel() == A,
+              "mlp_forward: weight shapes do not fit x (", x.size(0), ", ", D, ") and ", H, " hidden units");
+  Tensor h1 = at::mm(x, w1.t());
+  add_bias_relu(h1, b1);
+  Tensor h2 = at::mm(h1, w2.t());
+  add_bias_relu(h2, b2);
+  return {at::addmm(b3, h2, w3.t()), h1, h2};
+}
+
+// The gradients of the logits' (R, A) gradient with respect to x (if need_x) and the weights, in
+// mlp_forward's order; undefined tensors for what is not needed.
+std::vector<Tensor> mlp_backward(const Tensor& grad, const Tensor& x, const Tensor& w1, const Tensor& w2,
+                                 const Tensor& w3, const Tensor& h1, const Tensor& h2, bool need_x) {
+  check_inputs("mlp_backward", {grad, x, w1, w2, w3, h1, h2});
+  TORCH_CHECK(grad.size(0) == x.size(0) && h1.sizes() == h2.sizes() && h1.size(0) == x.size(0) &&
+                  grad.size(1) == w3.size(0),
+              "mlp_backward: saved tensors do not fit x");
+  const Tensor g_w3 = at::mm(grad.t(), h2), g_b3 = grad.sum(0);
+  Tensor g2 = at::mm(grad, w3);
+  const Tensor g_b2 = relu_backward_and_bias(g2, h2);
+  const Tensor g_w2 = at::mm(g2.t(), h1);
+  Tensor g1 = at::mm(g2, w2);
+  const Tensor g_b1 = relu_backward_and_bias(g1, h1);
+  const Tensor g_w1 = at::mm(g1.t(), x);
+  const Tensor g_x = need_x ? at::mm(g1, w1) : Tensor();
+  return {g_x, g_w1, g_b1, g_w2, g_b2, g_w3, g_b3};
+}
 
 // x (M, N, D): every agent's [obs, action]. Returns q (M, 1) and what the backward pass reads:
 // mean_x (M, D), h1 (M*N, H), mean_h1 (M, H), z2 (M*N, H) and p2 (M, H) (the second layer's
@@ -250,6 +332,8 @@ std::vector<Tensor> pic_backward(const Tensor& grad_q, const Tensor& x, const Te
 }
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("mlp_forward", &mlp_forward, "actor MLP forward: logits, h1, h2");
+  m.def("mlp_backward", &mlp_backward, "its backward: grad_x and the weights' gradients");
   m.def("pic_forward", &pic_forward, "PIC critic forward: q, mean_x, h1, mean_h1, z2, p2, pooled");
   m.def("pic_backward", &pic_backward, "its backward: grad_x and the weights' gradients");
 }

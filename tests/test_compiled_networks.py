@@ -1,22 +1,26 @@
-"""The compiled PIC critic (``critics/pic_kernels.cpp``) against the critic's Python form.
+"""The compiled CoopNav networks (``networks_kernels.cpp``) against their Python forms: the PIC
+critic and the actor MLP.
 
-The extension must build here: a machine where it does not would train at the Python form's
+The extension must build here: a machine where it does not would train at the Python forms'
 speed, so its absence fails this file instead of skipping it.
 """
 
 from __future__ import annotations
 
+import collections
+
 import pytest
 import torch
 
 from coopnav_advisor import kernels
+from coopnav_advisor.actors import Actor
 from coopnav_advisor.critics import PICCritic, compiled
 
 
 @pytest.fixture
 def calls(monkeypatch):
-    """How often the compiled forward and backward ran during the test."""
-    module, counts = kernels.build("pic_critic"), {"pic_forward": 0, "pic_backward": 0}
+    """How often each compiled function ran during the test."""
+    module, counts = kernels.build("networks"), collections.Counter()
 
     class Counting:
         def __getattr__(self, name):
@@ -26,7 +30,7 @@ def calls(monkeypatch):
             return counted
 
     counting, real = Counting(), kernels.compiled
-    monkeypatch.setattr(kernels, "compiled", lambda name: counting if name == "pic_critic" and real(name) else real(name))
+    monkeypatch.setattr(kernels, "compiled", lambda name: counting if name == "networks" and real(name) else real(name))
     return counts
 
 
@@ -108,18 +112,18 @@ def test_without_grad_the_forward_saves_nothing_and_gives_the_same_value(calls):
             ref = critic(obs, actions)
     assert not q.requires_grad and q.grad_fn is None
     torch.testing.assert_close(q, ref, rtol=1e-5, atol=1e-6)
-    assert calls == {"pic_forward": 1, "pic_backward": 0}
+    assert calls == {"pic_forward": 1}
 
 
 def test_inputs_it_does_not_take_go_to_the_python_form(calls):
     critic, obs, actions = _inputs(8, 3, 14, seed=5)
     critic.double()(obs.double(), actions.double())  # float64
     PICCritic(3, 14, 5, pool="mean")(obs, actions)  # mean pooling
-    assert calls == {"pic_forward": 0, "pic_backward": 0}
+    assert not calls
 
 
 def test_the_entry_points_refuse_tensors_that_do_not_fit():
-    module = kernels.build("pic_critic")
+    module = kernels.build("networks")
     critic, obs, actions = _inputs(4, 3, 14, seed=6)
     weights = [p.detach() for p in critic.parameters()]
     x = torch.cat([obs, actions], -1)
@@ -127,3 +131,51 @@ def test_the_entry_points_refuse_tensors_that_do_not_fit():
         module.pic_forward(x.double(), *weights)
     with pytest.raises(RuntimeError, match="weight shapes do not fit"):
         module.pic_forward(x[..., :-1].contiguous(), *weights)
+
+
+# ---- the actor -------------------------------------------------------------------------------
+
+def _actor_value_and_grads(actor, obs, python: bool):
+    params = list(actor.parameters())
+    with kernels.python_loops() if python else torch.enable_grad():
+        logits = actor(obs)
+        loss = (torch.softmax(logits, -1) * torch.linspace(-1.0, 1.0, logits.shape[-1])).sum() + logits.pow(2).mean()
+        grads = torch.autograd.grad(loss, params)
+    return logits.detach(), grads
+
+
+@pytest.mark.parametrize("lead, obs_dim, hidden", [((512, 3), 14, 128), ((7,), 9, 13), ((2, 5, 3), 4, 20)])
+def test_the_actor_s_logits_and_every_gradient_equal_the_python_form(calls, lead, obs_dim, hidden):
+    torch.manual_seed(7)
+    actor = Actor(obs_dim, hidden)
+    obs = torch.randn(*lead, obs_dim)
+    logits, grads = _actor_value_and_grads(actor, obs, python=False)
+    logits_ref, grads_ref = _actor_value_and_grads(actor, obs, python=True)
+    assert calls == {"mlp_forward": 1, "mlp_backward": 1}
+    assert logits.shape == (*lead, 5)
+    torch.testing.assert_close(logits, logits_ref, rtol=1e-5, atol=1e-6)
+    for (name, _), grad, ref in zip(actor.named_parameters(), grads, grads_ref):
+        torch.testing.assert_close(grad, ref, rtol=1e-4, atol=1e-7, msg=f"gradient of {name}")
+        assert ref.abs().max() > 0, name
+
+
+def test_the_actor_s_input_gradient_and_its_forward_without_grad(calls):
+    torch.manual_seed(8)
+    actor = Actor(14)
+    obs = torch.randn(300, 14, requires_grad=True)  # more rows than one block of the bias sums
+    (grad,) = torch.autograd.grad(actor(obs).pow(2).sum(), obs)
+    with kernels.python_loops():
+        (ref,) = torch.autograd.grad(actor(obs).pow(2).sum(), obs)
+    torch.testing.assert_close(grad, ref, rtol=1e-4, atol=1e-7)
+    with torch.no_grad():
+        acting = actor(obs)
+    assert acting.grad_fn is None
+    torch.testing.assert_close(acting, actor(obs).detach())
+    assert calls["mlp_backward"] == 1
+
+
+def test_the_actor_s_other_inputs_go_to_the_python_form(calls):
+    actor = Actor(14, aux_head=True)
+    actor.forward_with_aux(torch.randn(4, 14))  # the auxiliary head: Python
+    Actor(14).double()(torch.randn(4, 14, dtype=torch.float64))
+    assert not calls
