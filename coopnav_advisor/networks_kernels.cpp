@@ -42,11 +42,14 @@ void check_inputs(const char* fn, const std::vector<Tensor>& tensors) {
   }
 }
 
-// f(j, count) over the H units of a row in vector-sized chunks; the last may be partial.
+// f(j, count) over the H units of a row in vector-sized chunks; the last may be partial. The full
+// chunks pass count as a constant, so that their loads and stores compile to plain vector moves.
 template <typename F>
 inline void for_chunks(int64_t H, const F& f) {
-  constexpr int64_t width = Vec::size();
-  for (int64_t j = 0; j < H; j += width) f(j, static_cast<int>(std::min(width, H - j)));
+  constexpr int width = Vec::size();
+  int64_t j = 0;
+  for (; j + width <= H; j += width) f(j, width);
+  if (j < H) f(j, static_cast<int>(H - j));
 }
 
 // Over the samples m of an (M*N, H) tensor of N agents per sample, in parallel.
@@ -213,16 +216,15 @@ Tensor relu_backward_and_bias(Tensor& g, const Tensor& h) {
   at::parallel_for(0, blocks, 1, [&](int64_t begin, int64_t end) {
     for (int64_t block = begin; block < end; ++block) {
       const int64_t first = block * kRowBlock, last = std::min(R, first + kRowBlock);
-      for_chunks(H, [&](int64_t j, int count) {
-        Vec total = zero;
-        for (int64_t r = first; r < last; ++r) {
+      float* total = part + block * H;  // row by row, so that each row is read once, in order
+      for (int64_t r = first; r < last; ++r) {
+        for_chunks(H, [&](int64_t j, int count) {
           float* row = gr + r * H + j;
           const Vec v = Vec::blendv(zero, Vec::loadu(row, count), Vec::loadu(hr + r * H + j, count) > zero);
           v.store(row, count);
-          total = total + v;
-        }
-        total.store(part + block * H + j, count);
-      });
+          (Vec::loadu(total + j, count) + v).store(total + j, count);
+        });
+      }
     }
   });
   return partial.sum(0);
