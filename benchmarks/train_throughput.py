@@ -6,6 +6,7 @@ Prints, side by side in one process:
 - the learner update of each method (best of repeats, on a full 1024 batch), and beside it the
   time its matrix products take (each product timed in the same process, best of repeats) and
   the ratio of the two: what the update costs beyond its matrix products (see update_seconds);
+  with --updates-only also the update with the compiled networks against their Python forms;
 - one evaluation of 200 episodes;
 - the projected wall time of a full run: 1.5M steps, 15k updates, 60 evaluations.
 
@@ -17,6 +18,7 @@ Prints, side by side in one process:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import statistics
@@ -154,6 +156,26 @@ def interleaved_updates(method: str, repeats: int, mode_class):
     return best, modes, learner
 
 
+def python_forms_seconds(method: str, repeats: int) -> tuple[float, float]:
+    """The best update time with the compiled networks and with their Python forms
+    (``kernels.python_loops()``), interleaved on one learner so that a change of load affects both."""
+    from coopnav_advisor import kernels
+    from coopnav_advisor.maddpg.learner import LearnerSettings, MADDPGLearner
+
+    clock = update_clock()
+    torch.manual_seed(0)
+    learner = MADDPGLearner(3, 14, LearnerSettings(method=method))
+    batch, critic_batch = random_batch(0), random_batch(1)
+    best = {"compiled": float("inf"), "python": float("inf")}
+    for _ in range(3):
+        learner.update(batch, critic_batch)
+    for _ in range(repeats):
+        for form in best:
+            with kernels.python_loops() if form == "python" else contextlib.nullcontext():
+                best[form] = min(best[form], _timed(clock, lambda: learner.update(batch, critic_batch)))
+    return best["compiled"], best["python"]
+
+
 BREAKDOWN = ("products", "activation passes", "optimiser, clip, soft update", "other ops")
 
 
@@ -247,10 +269,12 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads ({clock}), {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}, {platform.processor() or platform.machine()}")
     if args.updates_only:
-        print("\nmethod         update ms  matmul ms  ratio")
+        print("\nmethod         update ms  matmul ms  ratio   | compiled / Python forms of the networks, interleaved")
         for method in args.methods.split(","):
             update, matmul = update_seconds(method, args.repeats)
-            print(f"  {method:<12} {update * 1e3:8.2f}  {matmul * 1e3:8.2f}  {update / matmul:5.2f}x")
+            compiled, python = python_forms_seconds(method, args.repeats)
+            print(f"  {method:<12} {update * 1e3:8.2f}  {matmul * 1e3:8.2f}  {update / matmul:5.2f}x  | "
+                  f"{compiled * 1e3:.2f} / {python * 1e3:.2f} ms, {python / compiled:.2f}x faster")
         if args.breakdown:
             print("\nms per update: update | " + " | ".join(BREAKDOWN)
                   + " | outside the calls (update - calls) | update on a batch of 4")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import subprocess
 from pathlib import Path
 
@@ -21,3 +22,12 @@ def git_commit(path: str | Path = _PACKAGE_DIR) -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return commit + ("+dirty" if dirty else "")
+
+
+@functools.lru_cache(maxsize=1)
+def loaded_commit() -> str | None:
+    """The commit of the code this process runs: this package's checkout the first time it is asked
+    in the process (its run-directory writer asks when it is imported). A process that lives on
+    while the checkout moves to a later commit (a sweep's pool worker, say) still runs the code it
+    imported, and records that."""
+    return git_commit()

@@ -15,9 +15,11 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from coopnav_advisor.checkpoint import atomic_write_json, read_json
-from coopnav_advisor.provenance import git_commit
+from coopnav_advisor.provenance import git_commit, loaded_commit
 
-__all__ = ["RunDirectory", "RunExistsError", "git_commit"]
+__all__ = ["RunDirectory", "RunExistsError", "git_commit", "loaded_commit"]
+
+loaded_commit()  # read now, while the code this process runs is being imported
 
 
 class RunExistsError(FileExistsError):
@@ -83,14 +85,14 @@ class RunDirectory:
         if resume:
             self.check_resumable()
             recorded = read_json(self.path / self.CONFIG)
-            recorded.setdefault("resumed_at", []).append({"git_commit": git_commit()})
+            recorded.setdefault("resumed_at", []).append({"git_commit": loaded_commit()})
             atomic_write_json(self.path / self.CONFIG, recorded)
             return
         if self.exists():
             raise RunExistsError(f"{str(self.path)!r} already holds a run; resume it (--resume) or choose another "
                                  "directory")
         self.checkpoints.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(self.path / self.CONFIG, {**config, "git_commit": git_commit()})
+        atomic_write_json(self.path / self.CONFIG, {**config, "git_commit": loaded_commit()})
 
     def log(self, name: str, fields: list[str], *, keep_until_step: int | None = None) -> CsvLog:
         """Open the CSV log ``name`` for appending. With ``keep_until_step``, rows of a later step

@@ -13,7 +13,7 @@ import pytest
 
 from coopnav_advisor.cli import render_main, train_main
 from coopnav_advisor.maddpg import ReplayBuffer, TrainConfig, train
-from coopnav_advisor.provenance import git_commit
+from coopnav_advisor.provenance import git_commit, loaded_commit
 
 TINY = dict(steps=2000, num_envs=20, batch_size=64, warmup=200, eval_every=1000, eval_episodes=2,
             torch_threads=1)
@@ -23,6 +23,18 @@ def test_git_commit_inside_and_outside_a_checkout(tmp_path) -> None:
     commit = git_commit()  # the tests run from this project's git checkout
     assert commit is not None and re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", commit)
     assert git_commit(tmp_path) is None
+
+
+def test_a_process_records_the_commit_of_the_code_it_imported(tmp_path, monkeypatch) -> None:
+    # a pool worker that imported the code lives on while the checkout moves to a later commit
+    import coopnav_advisor.provenance as provenance
+
+    imported = loaded_commit()
+    assert imported == git_commit()
+    monkeypatch.setattr(provenance, "git_commit", lambda path=None: "f" * 40)  # the checkout moved on
+    assert loaded_commit() == imported
+    run = train(TrainConfig(method="rl", **{**TINY, "steps": 1000}), tmp_path / "run", progress=False)
+    assert json.loads((run / "config.json").read_text())["git_commit"] == imported
 
 
 def test_run_config_records_the_commit_and_each_resume(tmp_path) -> None:
