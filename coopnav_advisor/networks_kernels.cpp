@@ -1,5 +1,6 @@
-// The CoopNav networks' forward and backward passes: the actor MLP (coopnav_advisor/actors.py) and the PIC critic with max pooling
-// (coopnav_advisor/critics/__init__.py, PICCritic, through coopnav_advisor/critics/compiled.py).
+// The CoopNav networks' forward and backward passes: the actor MLP (coopnav_advisor/actors.py) and
+// the PIC critic with max pooling (coopnav_advisor/critics/__init__.py, PICCritic, through
+// coopnav_advisor/critics/compiled.py).
 //
 // Why: on a CPU a MADDPG update spends about half its time outside its matrix products, in
 // elementwise passes over the (batch x agents, hidden) activations and in per-operation overhead.

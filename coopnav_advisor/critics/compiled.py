@@ -5,7 +5,7 @@ extension built: ``coopnav_advisor.kernels``), and its Python form elsewhere. Bo
 compute the same function; the compiled one does each layer's elementwise work (bias, ReLU, the
 mean over agents, the max and its gradient) in one pass between the matrix products, and is one
 autograd node instead of about fifteen. ``coopnav_advisor/networks_kernels.cpp`` has the equations;
-``tests/test_compiled_critic.py`` compares the two forms, values and gradients.
+``tests/test_compiled_networks.py`` compares the two forms, values and gradients.
 """
 
 from __future__ import annotations
