@@ -3,7 +3,8 @@
 The graph convolution and max pooling with hand-written backward passes, the transposed softmax,
 the actor's in-place ReLUs, fused Adam and the critic frozen for dQ/da change how the update
 computes, not what: each is compared here with the plain form (values and gradients), and one
-whole update of every method with an update built from the plain forms alone.
+whole update of every method with an update built from the plain forms alone (the compiled
+networks on one side, off on the other; tests/test_compiled_networks.py compares them alone).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 import torch.nn.functional as F
 
 import coopnav_advisor.maddpg.learner as learner_module
+from coopnav_advisor import kernels
 from coopnav_advisor.actors import Actor, action_softmax
 from coopnav_advisor.critics import PICCritic
 from coopnav_advisor.critics.graph_ops import graph_conv, max_over_agents
@@ -144,7 +146,8 @@ def test_one_update_matches_the_plain_update(method: str, monkeypatch) -> None:
     batch, critic_batch = make_batch(0, batch=256), make_batch(1, batch=256)
     fast_stats = fast.update(batch, critic_batch)
     monkeypatch.setattr(learner_module, "action_softmax", lambda x: F.softmax(x, dim=-1))
-    plain_stats = plain.update(batch, critic_batch)
+    with kernels.python_loops():  # the actor's Python form too (the compiled networks off)
+        plain_stats = plain.update(batch, critic_batch)
     assert fast_stats.keys() == plain_stats.keys()
     for key in fast_stats:
         assert fast_stats[key] == pytest.approx(plain_stats[key], rel=1e-5, abs=1e-7), key
