@@ -3,7 +3,8 @@
 A run directory holds ``config.json`` (the resolved config, with the git commit it was trained
 at), CSV logs that grow one row at a time (``metrics.csv``, ``eval.csv``), checkpoints
 (``coopnav_advisor.checkpoint``: a state_dict plus a JSON card, written atomically) and a JSON
-file that marks the run finished (``summary.json``). Everything is written so that a crash leaves
+file that marks the run finished (``summary.json``); with ``--tensorboard``, also TensorBoard event
+files under ``tensorboard/`` (a mirror for viewing: the CSV logs stay the record). Everything is written so that a crash leaves
 a directory that ``--resume`` can continue: CSV rows are flushed as they are written and, on
 resume, rows logged after the last checkpoint are dropped so that none is written twice.
 """
@@ -17,13 +18,33 @@ from typing import Any, Iterable
 from coopnav_advisor.checkpoint import atomic_write_json, read_json
 from coopnav_advisor.provenance import git_commit, loaded_commit
 
-__all__ = ["RunDirectory", "RunExistsError", "git_commit", "loaded_commit"]
+__all__ = ["RunDirectory", "RunExistsError", "git_commit", "loaded_commit", "tensorboard_writer_class"]
 
 loaded_commit()  # read now, while the code this process runs is being imported
 
 
 class RunExistsError(FileExistsError):
     """The run directory already holds a run (pass resume to continue it, or choose another)."""
+
+
+def tensorboard_writer_class():
+    """torch's ``SummaryWriter``, or an ImportError naming the optional dependency. Trainers ask
+    before they create the run directory, so that a missing package leaves nothing behind."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as err:
+        raise ImportError(
+            "--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]' "
+            "(metrics.csv is written either way)"
+        ) from err
+    return SummaryWriter
+
+
+def write_scalars(writer, prefix: str, row: dict[str, Any], step: int) -> None:
+    """The numbers of one CSV row as TensorBoard scalars ``prefix/<column>`` at ``step``."""
+    for name, value in row.items():
+        if name != "step" and isinstance(value, (int, float)) and not isinstance(value, bool):
+            writer.add_scalar(f"{prefix}/{name}", value, step)
 
 
 class CsvLog:
@@ -53,7 +74,7 @@ class RunDirectory:
     ``done.json`` (CoopNav runs).
     """
 
-    CONFIG, SUMMARY = "config.json", "summary.json"
+    CONFIG, SUMMARY, TENSORBOARD = "config.json", "summary.json", "tensorboard"
 
     def __init__(self, path: str | Path, finished: str = SUMMARY) -> None:
         self.path = Path(path)
@@ -101,6 +122,10 @@ class RunDirectory:
         if keep_until_step is not None and path.exists():
             _truncate_after(path, keep_until_step)
         return CsvLog(path, fields)
+
+    def tensorboard(self, writer_class):
+        """A ``writer_class`` (``tensorboard_writer_class()``) writing under ``path/tensorboard``."""
+        return writer_class(log_dir=str(self.path / self.TENSORBOARD))
 
     def write_json(self, name: str, data: dict[str, Any]) -> None:
         atomic_write_json(self.path / name, data)

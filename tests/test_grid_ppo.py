@@ -183,6 +183,13 @@ def test_cli_maps_onto_the_config(capsys):
                             "--expert-view-radius", "9", "--lr", "0.01", "--progress", "false"])
     assert (cfg.task, cfg.method, cfg.view_radius, cfg.expert_view_radius, cfg.lr, cfg.progress) == (
         "lighthouse", "dagger", 5, 9, 0.01, False)
+    # a boolean flag alone is true; the default stays when it is not given
+    assert config_from_args(["--tensorboard", "--early-stop", "false"]).tensorboard is True
+    assert config_from_args(["--early-stop", "false"]).tensorboard is False
+    assert config_from_args(["--task", "lighthouse", "--early-stop"]).early_stop is True
+    with pytest.raises(SystemExit):
+        config_from_args(["--progress", "maybe"])
+    assert "expected true or false, got 'maybe'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         config_from_args(["--method", "sac"])
     assert "invalid choice: 'sac'" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""What users see around a run: provenance, TensorBoard, the replay buffer's size, rendering a
+"""What users see around a run: provenance, TensorBoard (both trainers), the replay buffer's size, rendering a
 trained policy beside the teacher, and unfinished runs in plots."""
 
 from __future__ import annotations
@@ -78,6 +78,40 @@ def test_tensorboard_missing_is_a_clear_error_and_writes_nothing(tmp_path, monke
     assert exit_info.value.code == 2
     assert "pip install -e '.[tensorboard]'" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_grid_tensorboard_mirrors_both_csv_logs(tmp_path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from coopnav_advisor.ppo import TrainConfig as GridConfig
+    from coopnav_advisor.ppo.ppo import train as grid_train
+
+    config = GridConfig(task="poisoned_doors", method="advisor", total_steps=400, num_envs=4, rollout_steps=25,
+                        eval_every=200, eval_episodes=4, out_dir=str(tmp_path), name="run", progress=False,
+                        tensorboard=True)
+    grid_train(config)
+    run = tmp_path / "run"
+    events = EventAccumulator(str(run / "tensorboard")).Reload()
+    updates = list(csv.DictReader(open(run / "metrics.csv")))
+    weights = events.Scalars("update/advisor_weight_mean")
+    assert [w.step for w in weights] == [int(r["step"]) for r in updates] == [100, 200, 300, 400]
+    np.testing.assert_allclose([w.value for w in weights], [float(r["advisor_weight_mean"]) for r in updates],
+                               rtol=1e-6)
+    evals = list(csv.DictReader(open(run / "eval.csv")))
+    rewards = events.Scalars("eval/mean_return")
+    assert [e.step for e in rewards] == [int(r["step"]) for r in evals] == [200, 400]
+    np.testing.assert_allclose([e.value for e in rewards], [float(r["mean_return"]) for r in evals], rtol=1e-6)
+
+
+def test_grid_tensorboard_missing_is_a_clear_error_and_writes_nothing(tmp_path, monkeypatch, capsys) -> None:
+    from coopnav_advisor.ppo.cli import main as grid_main
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as if not installed
+    with pytest.raises(SystemExit) as exit_info:
+        grid_main(["--task", "poisoned_doors", "--out-dir", str(tmp_path), "--tensorboard", "--progress", "false"])
+    assert exit_info.value.code == 2
+    assert "pip install -e '.[tensorboard]'" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
 
 
 def test_replay_buffer_keeps_no_teacher_observations() -> None:

@@ -238,4 +238,6 @@ def test_what_cannot_train_as_one_population(tmp_path):
         check_population([_cfg(tmp_path, "a", task="lighthouse")])
     with pytest.raises(ValueError, match="run directories of their own"):
         check_population([a, _cfg(tmp_path, "a", seed=3)])
+    with pytest.raises(ValueError, match="tensorboard is written by single runs only"):
+        check_population([_cfg(tmp_path, "a", tensorboard=True)])
     assert len(check_population([a, _cfg(tmp_path, "b", seed=1, lr=0.01, alpha=8.0, stage_split=0.3)])) == 2

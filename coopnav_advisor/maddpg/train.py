@@ -35,7 +35,7 @@ from coopnav_advisor.maddpg.learner import (
     LearnerSettings,
     MADDPGLearner,
 )
-from coopnav_advisor.runs import CsvLog, RunDirectory
+from coopnav_advisor.runs import CsvLog, RunDirectory, tensorboard_writer_class, write_scalars
 
 DEFAULT_LR = {"rl": 1e-2, "dagger": 1e-2, "bc_rl_static": 5e-3, "advisor": 5e-3}
 DEFAULT_LR_DECAY = {"rl": True, "dagger": True, "bc_rl_static": False, "advisor": False}
@@ -231,7 +231,7 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
     weights (a histogram) to ``run_dir/tensorboard`` (needs the ``tensorboard`` package);
     ``metrics.csv`` stays the record.
     """
-    writer_class = _tensorboard_writer_class() if tensorboard else None  # fails before any file
+    writer_class = tensorboard_writer_class() if tensorboard else None  # fails before any file
     if resume:
         if run_dir is None:
             raise ValueError("resume needs the run directory")
@@ -247,7 +247,7 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
 
     teacher = _load_teacher_for(config)  # before anything is written: a bad teacher leaves no run dir
     run.start(config.to_json(), resume=resume)
-    writer = writer_class(log_dir=str(run_dir / "tensorboard")) if writer_class else None
+    writer = run.tensorboard(writer_class) if writer_class else None
 
     torch.manual_seed(config.seed)
     env = BatchedCoopNav(num_envs=config.num_envs, N=config.N, visibility=config.visibility,
@@ -317,24 +317,10 @@ def train(config: TrainConfig, run_dir: str | Path | None = None, *, resume: boo
     return run_dir
 
 
-def _tensorboard_writer_class():
-    """torch's SummaryWriter, or a clear error naming the optional dependency."""
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError as err:
-        raise ImportError(
-            "--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]' "
-            "(metrics.csv is written either way)"
-        ) from err
-    return SummaryWriter
-
-
 def _write_tensorboard(writer, row: dict, learner: MADDPGLearner) -> None:
     """One evaluation's numbers as scalars, and the last update's ADVISOR weights as a histogram."""
     step = row["step"]
-    for name, value in row.items():
-        if name != "step" and isinstance(value, (int, float)) and not isinstance(value, bool):
-            writer.add_scalar(f"coopnav/{name}", value, step)
+    write_scalars(writer, "coopnav", row, step)
     if learner.last_advisor_weight is not None:
         writer.add_histogram("coopnav/advisor_weight", learner.last_advisor_weight, step)
     writer.flush()

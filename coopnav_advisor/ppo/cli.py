@@ -8,19 +8,12 @@ import json
 import typing
 from typing import Sequence
 
+from coopnav_advisor.config_cli import parse_bool
 from coopnav_advisor.grid import TASKS
 from coopnav_advisor.ppo.config import CHOICES, TrainConfig
 from coopnav_advisor.ppo.routines import METHODS
 
 __all__ = ["build_parser", "config_from_args", "main"]
-
-
-def _parse_bool(text: str) -> bool:
-    if text.lower() in ("1", "true", "yes"):
-        return True
-    if text.lower() in ("0", "false", "no"):
-        return False
-    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,9 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
             kwargs["choices"] = METHODS
         elif field.name in CHOICES:
             kwargs["choices"] = CHOICES[field.name]
-        if base is bool:
-            kwargs["type"] = _parse_bool
-            kwargs["metavar"] = "{true,false}"
+        if base is bool:  # --flag true|false, or --flag alone for true
+            kwargs.update(type=parse_bool, metavar="{true,false}", nargs="?", const=True)
         else:
             kwargs["type"] = base
         parser.add_argument(flag, **kwargs)
@@ -70,8 +62,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     resume_dir = parser.parse_args(argv).resume
     config = config_from_args(argv)
     from coopnav_advisor.ppo.ppo import resume, train  # torch import only after argument checks
-    from coopnav_advisor.runs import RunExistsError
+    from coopnav_advisor.runs import RunExistsError, tensorboard_writer_class
 
+    if config.tensorboard and not resume_dir:
+        try:
+            tensorboard_writer_class()
+        except ImportError as exc:
+            parser.error(str(exc))
     try:
         summary = resume(resume_dir, progress=config.progress) if resume_dir else train(config)
     except (RunExistsError, FileNotFoundError, ValueError) as exc:

@@ -106,6 +106,7 @@ class TrainConfig:
     name: Optional[str] = None  # run directory name (None: <task>-<method>-s<seed>[-i<i>j<j>])
     torch_threads: int = 1
     progress: bool = True  # tqdm progress bar
+    tensorboard: bool = False  # also write metrics.csv and eval.csv to <run>/tensorboard (needs tensorboard)
 
     @classmethod
     def from_run_json(cls, data: dict) -> "TrainConfig":

@@ -77,6 +77,9 @@ def check_population(configs: list[TrainConfig]) -> list[TrainConfig]:
                          f"{', '.join(POPULATION_TASKS)} with methods {', '.join(POPULATION_METHODS)}")
     if first.early_stop:
         raise ValueError("early_stop stops each run at its own time; a population needs early_stop=False")
+    if first.tensorboard:
+        raise ValueError("tensorboard is written by single runs only; a population needs tensorboard=False "
+                         "(its metrics.csv and eval.csv are the same record)")
     for c in resolved[1:]:
         for f in dataclasses.fields(TrainConfig):
             if f.name not in DRAW_FIELDS and getattr(c, f.name) != getattr(first, f.name):

@@ -31,7 +31,7 @@ from coopnav_advisor.ppo.models import build_model
 from coopnav_advisor.ppo.rollout import RolloutCollector, gae, sample_actions
 from coopnav_advisor.ppo.routines import plan, stage_index
 from coopnav_advisor.ppo.update import STAT_NAMES, UpdateSettings, ppo_update
-from coopnav_advisor.runs import RunDirectory
+from coopnav_advisor.runs import RunDirectory, tensorboard_writer_class, write_scalars
 
 __all__ = ["train", "evaluate", "save_checkpoint", "load_checkpoint", "build_run_model", "CHECKPOINT_FORMAT",
            "GRID_KIND", "VALIDATION_SEED", "sampling_seed"]
@@ -226,7 +226,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     Outputs in ``out_dir/name`` (``coopnav_advisor.runs``): ``config.json``, ``metrics.csv`` (one row
     per update), ``eval.csv``, ``checkpoints/last.pt`` (written at every evaluation: what
     ``resume`` continues from), ``checkpoints/final.pt`` + ``final.json`` (the model) and
-    ``summary.json``; ``last.pt`` is also written every tenth of the run. Without ``resume`` an existing run is never overwritten
+    ``summary.json``; ``last.pt`` is also written every tenth of the run. With ``tensorboard``, every
+    row of the two CSV logs is also a set of TensorBoard scalars (``update/<column>``,
+    ``eval/<column>``) under ``tensorboard/``. Without ``resume`` an existing run is never overwritten
     (``coopnav_advisor.runs.RunExistsError``). A resumed run restores the networks, the optimiser,
     the counters and the random streams, and starts fresh episodes (the envs' mid-episode states
     are not saved). Returns the summary dict.
@@ -237,6 +239,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         # where the run lives now (a sweep directory may have moved) is the caller's too
         cfg = TrainConfig.from_run_json({**run.read_config(), "progress": cfg.progress, "torch_threads": cfg.torch_threads,
                                          "out_dir": cfg.out_dir, "name": cfg.name, "demos": cfg.demos}).resolved()
+    writer_class = tensorboard_writer_class() if cfg.tensorboard else None  # fails before any file
     T, B = cfg.rollout_steps, cfg.num_envs
     steps_per_update = T * B
     num_updates = math.ceil(cfg.total_steps / steps_per_update)
@@ -277,6 +280,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
 
     metrics_log = run.log("metrics.csv", METRIC_FIELDS, keep_until_step=counters["step"] if resume else None)
     eval_log = run.log("eval.csv", EVAL_FIELDS, keep_until_step=counters["step"] if resume else None)
+    writer = run.tensorboard(writer_class) if writer_class else None
     start_time = time.time() - counters["wall_time"]
     bar = tqdm(total=num_updates * steps_per_update, initial=counters["step"], disable=not cfg.progress,
                desc=cfg.name, unit="step")
@@ -288,6 +292,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                           samples_seed=sampling_seed(cfg.eval_sampling, cfg.seed))
         model.train()
         eval_log.write({"step": step, "wall_time": round(time.time() - start_time, 2), **result})
+        if writer is not None:
+            write_scalars(writer, "eval", result, step)
+            writer.flush()
         return result
 
     try:
@@ -327,8 +334,11 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             counters["update"] += 1
             counters["step"] = step
             lengths = rollout.finished_lengths if rollout is not None else []
-            metrics_log.write(metrics_row(step, round(time.time() - start_time, 2), stage,
-                                          rollout.finished_returns if lengths else [], lengths, clip, lr, stats))
+            row = metrics_row(step, round(time.time() - start_time, 2), stage,
+                              rollout.finished_returns if lengths else [], lengths, clip, lr, stats)
+            metrics_log.write(row)
+            if writer is not None:
+                write_scalars(writer, "update", row, step)
             # the released criterion, watching the student's own episodes in the run's last stage (its
             # refresh clock runs through every stage, as the released logging interval does)
             stopped_early = False
@@ -357,6 +367,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         bar.close()
         metrics_log.close()
         eval_log.close()
+        if writer is not None:
+            writer.close()
     wall = time.time() - start_time
     step = counters["step"]
     summary = {"name": cfg.name, "task": cfg.task, "method": cfg.method, "seed": cfg.seed, "steps": step,
