@@ -15,7 +15,7 @@ from pathlib import Path
 from coopnav_advisor.envs.rendering import visibility_arg
 from coopnav_advisor.critics import CRITICS
 from coopnav_advisor.maddpg import learner as _learner
-from coopnav_advisor.maddpg.train import CRITIC_BATCHES, DAGGER_MIXES, LR_SCHEDULES
+from coopnav_advisor.maddpg.train import CRITIC_BATCHES, DAGGER_MIXES, LR_SCHEDULES, PROJECT_V1_CONFIG
 
 CHOICES = {
     "method": _learner.METHODS,
@@ -32,6 +32,10 @@ CHOICES = {
     "dagger_mix": DAGGER_MIXES,
     "critic_batch": CRITIC_BATCHES,
 }
+
+
+# coopnav-train --preset: the defaults under the flags a user gives
+PRESETS = {"released": {}, "project_v1": PROJECT_V1_CONFIG}
 
 
 def _bool(text: str) -> bool:
@@ -79,14 +83,16 @@ def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(flag, **kwargs)
 
 
-def train_main(argv: list[str] | None = None) -> int:
-    from coopnav_advisor.maddpg.train import TrainConfig, train
-
+def train_parser() -> argparse.ArgumentParser:
+    """``coopnav-train``'s parser: one flag per ``TrainConfig`` field, and the run's options."""
     parser = argparse.ArgumentParser(
         prog="coopnav-train",
         description="Train a CoopNav policy (MADDPG + PIC) with RL, DAgger, a static IL+RL mix or ADVISOR.",
     )
     _add_config_arguments(parser)
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="released",
+                        help="the defaults of the flags not given: the paper's released code (default) or "
+                             "project_v1, this project's earlier choices (results/coopnav_vis1.6)")
     parser.add_argument("--out", type=Path, default=None,
                         help="run directory (default: runs/<method>_vis<V>_<critic>_seed<S>)")
     parser.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
@@ -95,14 +101,31 @@ def train_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tensorboard", action="store_true",
                         help="also write the metrics (and ADVISOR's weight histogram) to RUN_DIR/tensorboard; "
                              "needs the tensorboard package (pip install -e '.[tensorboard]')")
+    return parser
+
+
+def parse_train_args(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None):
+    """``(TrainConfig, args)`` of a ``coopnav-train`` command line: the preset's values under the
+    flags given."""
+    from coopnav_advisor.maddpg.train import TrainConfig
+
+    parser = parser or train_parser()
+    parser.set_defaults(**PRESETS[parser.parse_known_args(argv)[0].preset])
     args = parser.parse_args(argv)
-    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)}
-    options = {"progress": not args.no_progress, "tensorboard": args.tensorboard}
+    return TrainConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig)}), args
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    from coopnav_advisor.maddpg.train import TrainConfig, train
+
+    parser = train_parser()
     try:
+        config, args = parse_train_args(argv, parser)
+        options = {"progress": not args.no_progress, "tensorboard": args.tensorboard}
         if args.resume is not None:
             run_dir = train(TrainConfig(), args.resume, resume=True, **options)
         else:
-            run_dir = train(TrainConfig(**values), args.out, **options)
+            run_dir = train(config, args.out, **options)
     except (ValueError, FileNotFoundError, FileExistsError, ImportError) as err:
         parser.exit(2, f"coopnav-train: error: {err}\n")
     print(f"run written to {run_dir}")

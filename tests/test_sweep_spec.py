@@ -295,3 +295,18 @@ def test_spec_files(tmp_path):
     """))
     assert len(load_spec(good).trials()) == 8
     assert isinstance(PAPER_SPACE["alpha"], Choice)
+
+
+def test_the_vis16_spec_trains_on_the_project_v1_settings(tmp_path):
+    from pathlib import Path
+
+    from coopnav_advisor.experiments.tasks import COOPNAV
+    from coopnav_advisor.maddpg.train import PROJECT_V1_CONFIG
+
+    path = Path(__file__).parent.parent / "coopnav_advisor/experiments/specs/coopnav_vis1.6.toml"
+    trials = load_spec(path).trials()
+    assert len(trials) == 16
+    for trial in trials:
+        config = COOPNAV.make_config(trial.task, trial.routine, dict(trial.params), tmp_path / "run", 1)
+        assert {k: getattr(config, k) for k in PROJECT_V1_CONFIG} == PROJECT_V1_CONFIG
+        assert config.visibility == 1.6

@@ -9,7 +9,7 @@ import torch
 
 from coopnav_advisor.actors import Actor, load_actor, save_actor
 from coopnav_advisor.checkpoint import CheckpointError
-from coopnav_advisor.cli import eval_main, train_main
+from coopnav_advisor.cli import eval_main, parse_train_args, train_main
 
 TINY = ["--steps", "2000", "--num-envs", "20", "--batch-size", "64", "--warmup", "200",
         "--eval-every", "1000", "--eval-episodes", "10", "--no-progress", "--torch-threads", "1"]
@@ -133,6 +133,25 @@ def test_bad_inputs_are_clear_errors_and_leave_no_run(tmp_path, capsys):
 
     with pytest.raises(CheckpointError, match="does not exist"):
         load_actor(tmp_path / "missing.pt")
+
+
+def test_preset_project_v1_rebuilds_the_committed_vis16_runs() -> None:
+    from pathlib import Path
+
+    from coopnav_advisor.maddpg.train import TrainConfig
+
+    # seeds 1-3: seed 0's rl and advisor configs predate two fields (see that report)
+    recorded = sorted(Path(__file__).parent.parent.glob("results/coopnav_vis1.6/*_seed[123]/config.json"))
+    assert len(recorded) == 12
+    for path in recorded:
+        run = json.loads(path.read_text())
+        config, _ = parse_train_args(["--preset", "project_v1", "--method", run["method"], "--visibility", "1.6",
+                                      "--seed", str(run["seed"]), "--torch-threads", "1"])
+        assert config.resolved().to_json() == TrainConfig.from_run_json(run).resolved().to_json(), path
+    released, _ = parse_train_args(["--method", "advisor"])
+    assert released.alpha == 0.4 and released.imitation_reduction == "mean"
+    given, _ = parse_train_args(["--preset", "project_v1", "--method", "advisor", "--alpha", "0.4"])
+    assert (given.alpha, given.imitation_reduction) == (0.4, "sum")  # a given flag wins over the preset
 
 
 def test_plot_makes_a_png_from_two_runs_and_refuses_an_empty_folder(tmp_path, capsys):
