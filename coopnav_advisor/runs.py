@@ -3,9 +3,9 @@
 A run directory holds ``config.json`` (the resolved config, with the git commit it was trained
 at), CSV logs that grow one row at a time (``metrics.csv``, ``eval.csv``), checkpoints
 (``coopnav_advisor.checkpoint``: a state_dict plus a JSON card, written atomically) and a JSON
-file that marks the run finished (``summary.json``); with ``--tensorboard``, also TensorBoard event
-files under ``tensorboard/`` (a mirror for viewing: the CSV logs stay the record). Everything is written so that a crash leaves
-a directory that ``--resume`` can continue: CSV rows are flushed as they are written and, on
+file that marks the run finished (``summary.json``); with ``--tensorboard``, also TensorBoard
+event files under ``tensorboard/`` (a mirror for viewing: the CSV logs stay the record).
+Everything is written so that a crash leaves a directory that ``--resume`` can continue: CSV rows are flushed as they are written and, on
 resume, rows logged after the last checkpoint are dropped so that none is written twice.
 """
 
@@ -18,7 +18,8 @@ from typing import Any, Iterable
 from coopnav_advisor.checkpoint import atomic_write_json, read_json
 from coopnav_advisor.provenance import git_commit, loaded_commit
 
-__all__ = ["RunDirectory", "RunExistsError", "git_commit", "loaded_commit", "tensorboard_writer_class"]
+__all__ = ["RunDirectory", "RunExistsError", "git_commit", "loaded_commit", "tensorboard_writer_class",
+           "write_scalars"]
 
 loaded_commit()  # read now, while the code this process runs is being imported
 

@@ -62,16 +62,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     resume_dir = parser.parse_args(argv).resume
     config = config_from_args(argv)
     from coopnav_advisor.ppo.ppo import resume, train  # torch import only after argument checks
-    from coopnav_advisor.runs import RunExistsError, tensorboard_writer_class
+    from coopnav_advisor.runs import RunExistsError
 
-    if config.tensorboard and not resume_dir:
-        try:
-            tensorboard_writer_class()
-        except ImportError as exc:
-            parser.error(str(exc))
-    try:
+    try:  # train asks for TensorBoard before it writes anything: a missing package leaves no run
         summary = resume(resume_dir, progress=config.progress) if resume_dir else train(config)
-    except (RunExistsError, FileNotFoundError, ValueError) as exc:
+    except (RunExistsError, FileNotFoundError, ValueError, ImportError) as exc:
         parser.error(str(exc))
     print(json.dumps(summary, indent=2))
 
