@@ -5,8 +5,9 @@ at), CSV logs that grow one row at a time (``metrics.csv``, ``eval.csv``), check
 (``coopnav_advisor.checkpoint``: a state_dict plus a JSON card, written atomically) and a JSON
 file that marks the run finished (``summary.json``); with ``--tensorboard``, also TensorBoard
 event files under ``tensorboard/`` (a mirror for viewing: the CSV logs stay the record).
-Everything is written so that a crash leaves a directory that ``--resume`` can continue: CSV rows are flushed as they are written and, on
-resume, rows logged after the last checkpoint are dropped so that none is written twice.
+Everything is written so that a crash leaves a directory that ``--resume`` can continue: CSV
+rows are flushed as they are written and, on resume, rows logged after the last checkpoint are
+dropped so that none is written twice.
 """
 
 from __future__ import annotations
