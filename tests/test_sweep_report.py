@@ -44,6 +44,18 @@ def test_report_of_the_tiny_local_sweep(local_sweep, capsys):
     assert "n=2 < 10" in (out / "table.md").read_text()
 
 
+def test_a_routine_without_finished_draws_in_one_column_is_marked(tmp_path):
+    rng = np.random.default_rng(0)
+    out = tmp_path / "sweep"
+    _synthetic_sweep(out, {("poisoned_doors", "advisor"): rng.uniform(0.5, 1.0, 10).round(3),
+                           ("poisoned_doors", "bc"): rng.uniform(-0.7, 0.0, 10).round(3),
+                           ("lc", "advisor"): rng.uniform(0.0, 0.3, 10).round(3)})  # lc's bc: not yet run
+    report(out, m=10, reps=20)
+    bc = next(l for l in (out / "table.md").read_text().splitlines() if l.startswith("| BC (`bc`)"))
+    cells = [c.strip() for c in bc.strip("|").split("|")]
+    assert cells[3] == "n=0 < 10" and cells[4] == f"{TABLE_A5['lc']['bc']:g}"
+
+
 def _synthetic_sweep(out, values):
     """A finished grid-task sweep written straight to plan.json and trials.csv."""
     out.mkdir()

@@ -6,7 +6,7 @@ Random-search sweeps (the grid tasks) get the paper's statistics (appendix A.9):
   maximum, over m = 10 draws, of the final validation reward, estimated from all n draws of the
   routine (``stats.expected_max``), with its 25th-75th percentile bootstrap band; the paper's
   value stands beside it and the best of each column is bold. A cell with fewer than m draws
-  says so instead of a number. ``table.csv``: the same cells, and whether the paper's value
+  (none included, as in a sweep still running) says so instead of a number. ``table.csv``: the same cells, and whether the paper's value
   lies in the band.
 - ``expected_max_vs_steps.png`` (Fig. 5): that expected max at every evaluation step, one line
   per routine, with the 25th-75th percentile band of a 500-resample bootstrap.
@@ -167,10 +167,8 @@ def table_markdown(groups: list[Group], m: int = 10, reps: int = 500, seed: int 
         parts = [ROUTINE_LABELS.get(routine, routine) + f" (`{routine}`)"]
         for column in columns:
             row = cell.get((column, routine))
-            if row is None:
-                parts.append("")
-            elif row["expected_max"] == "":
-                parts.append(f"n={row['n']} < {m}")
+            if row is None or row["expected_max"] == "":  # None: no finished draw in this column
+                parts.append(f"n={0 if row is None else row['n']} < {m}")
             else:
                 text = f"{row['expected_max']:.2f}"
                 parts.append((f"**{text}**" if math.isclose(row["expected_max"], best[column]) else text)
