@@ -263,7 +263,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         extras.discriminator = Discriminator(cfg.task, probe.observation_size, probe.num_actions)
         extras.returns_rms = RunningMeanStd()
     params = [*model.parameters(), *(extras.discriminator.parameters() if extras.discriminator else ())]
-    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps)
+    # fused: Adam's formula in one pass per parameter, 4-5x faster per step than the single-tensor
+    # loop on the crossing model's 670k parameters (benchmarks/grid_adam_speed.py)
+    optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, fused=True)
     stop_interval = EARLY_STOP_WINDOW * cfg.max_steps
     counters = {"update": 0, "step": 0, "wall_time": 0.0, "next_eval": cfg.eval_every or math.inf,
                 "next_ckpt": cfg.checkpoint_every or math.inf, "early_stop": near_optimal_state(stop_interval)}
