@@ -91,7 +91,7 @@ def test_released_and_forward_first_experts_differ_only_between_shortest_paths()
     for _ in range(300):  # a random walk, both envs in the same states
         a, b = released.expert_actions(), table.expert_actions()
         for i in np.flatnonzero(a != b):  # both actions start a shortest path
-            (x, y), d = released.envs[i].agent_pos, released.envs[i].agent_dir
+            (x, y), d = released.agent_pos[i], released.agent_dir[i]
             dist = released.distances(i)
             assert _distance_after(dist, released.grid_types(i), x, y, d, a[i]) == dist[x, y, d] - 1
             assert _distance_after(dist, released.grid_types(i), x, y, d, b[i]) == dist[x, y, d] - 1

@@ -86,22 +86,55 @@ def test_base_variant_is_minigrid_step_for_step(obstacle, size, crossings):
         assert hidden > 0  # occlusion was exercised
 
 
+@pytest.mark.parametrize("task", ["lc_faulty_switch", "wc_once_switch", "lc_corrupt"])
+def test_every_env_of_a_batch_moves_as_minigrid_moves_its_agent(task):
+    """The batched step (all envs at once) against one MiniGrid CrossingEnv per env, stepped with
+    the same actions: position, direction, step count, reward and episode ends after every step;
+    the switch is MiniGrid's no-op "done" action."""
+    n = 6
+    env = make_batched(task, n, seed=7, max_steps=100)
+    env.reset()
+    c = CROSSING_TASKS[task]
+    refs = [CrossingEnv(size=c["size"], num_crossings=c["num_crossings"], obstacle_type=c["obstacle"], max_steps=100)
+            for _ in range(n)]
+    for i, ref in enumerate(refs):
+        ref.reset(seed=int(env.layout_seed[i]))
+        assert set(np.unique(env.grid_types(i))) <= {1, 2, 8, 9}  # empty, wall, goal, lava: nothing else to enter
+    rng = np.random.default_rng(1)
+    ends = goals = 0
+    for _ in range(400):
+        random = rng.choice(env.num_actions, n, p=[0.2, 0.2, 0.5, 0.1] if env.num_actions == 4 else [0.25, 0.25, 0.5])
+        actions = np.where(rng.random(n) < 0.7, env.clean_expert_actions(), random)  # the expert reaches goals
+        _, r, term, trunc, _ = env.step(actions)
+        for i, ref in enumerate(refs):
+            _, ref_r, ref_term, ref_trunc, _ = ref.step(6 if actions[i] == SWITCH else int(actions[i]))
+            assert (tuple(env.agent_pos[i]), env.agent_dir[i], env.step_count[i]) == (
+                tuple(ref.agent_pos), ref.agent_dir, ref.step_count)
+            assert (r[i], term[i], trunc[i]) == (np.float32(ref_r), ref_term, ref_trunc)
+        done = term | trunc
+        ends, goals = ends + int(done.sum()), goals + int((r > 0).sum())
+        env.reset_done(done)
+        for i in np.flatnonzero(done):
+            refs[i].reset(seed=int(env.layout_seed[i]))
+    assert ends >= 20 and goals >= 5
+
+
 def test_views_match_minigrid_in_every_direction_and_position():
     """Every free cell and direction of a few wall layouts: the numpy view equals MiniGrid's."""
     env = BatchedCrossing(1, obstacle="wall", size=15, num_crossings=7, seed=5)
     for _ in range(3):
         env.reset()
-        mg = env.envs[0]
         free = np.argwhere(env.grid_types(0) != 2)
         for x, y in free[:: max(1, len(free) // 40)]:
             for d in range(4):
-                mg.agent_pos, mg.agent_dir = (int(x), int(y)), d
+                env.agent_pos[0], env.agent_dir[0] = (x, y), d
+                mg = env.minigrid_env(0)
                 np.testing.assert_array_equal(env._views(np.array([0]))[0], type(mg).gen_obs(mg)["image"])
 
 
 def _lit(env: BatchedCrossing, i: int = 0) -> np.ndarray:
     """MiniGrid's own observation of env ``i`` (its gen_obs, which BatchedCrossing does not call)."""
-    mg = env.envs[i]
+    mg = env.minigrid_env(i)
     return type(mg).gen_obs(mg)["image"]
 
 
@@ -114,11 +147,11 @@ def test_once_switch_dark_until_switch_then_lit_for_the_rest(lights_out, code):
     for a in (LEFT, FORWARD, RIGHT):
         obs, *_ = env.step(np.array([a]))
         np.testing.assert_array_equal(obs[0], dark)
-    pos, direction, count = tuple(env.envs[0].agent_pos), env.envs[0].agent_dir, env.envs[0].step_count
+    pos, direction, count = tuple(env.agent_pos[0]), env.agent_dir[0], env.step_count[0]
     obs, r, term, trunc, _ = env.step(np.array([SWITCH]))
     # the switch is a no-op that counts as a step, and reveals MiniGrid's observation
-    assert tuple(env.envs[0].agent_pos) == pos and env.envs[0].agent_dir == direction
-    assert env.envs[0].step_count == count + 1 and r[0] == 0 and not term[0]
+    assert tuple(env.agent_pos[0]) == pos and env.agent_dir[0] == direction
+    assert env.step_count[0] == count + 1 and r[0] == 0 and not term[0]
     np.testing.assert_array_equal(obs[0], _lit(env))
     assert not (obs[0] == dark).all()
     for a in (LEFT, FORWARD, RIGHT, FORWARD):
@@ -381,7 +414,7 @@ def test_repeated_layout_is_the_same_grid_and_start():
     obs1 = env.reset_done(trunc)
     np.testing.assert_array_equal(env.grid_types(0), grid0)
     np.testing.assert_array_equal(obs1, obs0)
-    assert env.envs[0].step_count == 0
+    assert env.step_count[0] == 0
 
 
 def test_task_table_repeats_failed_layouts_where_upstream_does():

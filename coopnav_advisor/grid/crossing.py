@@ -83,12 +83,15 @@ Arguments of ``BatchedCrossing``
     max_steps       None (4 * size**2) or a positive integer
     seed            seeds the per-episode layout seeds and the corrupt expert's randomness
 
-``BatchedCrossing`` steps a list of MiniGrid envs in one loop (the training view, with the same
-interface as the other batched grid cores): MiniGrid moves the agent, rewards and ends episodes,
-while the egocentric views, MiniGrid's ``gen_obs`` and most of its step's cost, are read with
-numpy from each episode's encoded layout, for all envs at once (identical to ``gen_obs``, walls
-occluding as in its ``process_vis``; checked step for step in the tests). ``CrossingTaskEnv`` is
-the Gymnasium ``Env`` over a batch of one, with the expert's action in ``info``.
+``BatchedCrossing`` is the training view, with the same interface as the other batched grid
+cores. MiniGrid's ``CrossingEnv`` makes each layout (one per env, kept while the layout is
+replayed); everything after that runs in numpy for all envs at once: ``MiniGridEnv.step``'s moves,
+rewards and episode ends, and the egocentric views of its ``gen_obs``, read from each episode's
+encoded layout, walls occluding as in its ``process_vis``. The tests hold both to MiniGrid's own
+step for step. ``agent_pos``, ``agent_dir`` and ``step_count`` hold each env's agent;
+``minigrid_env(i)`` gives env i's MiniGrid env with its agent placed there (rendering uses it).
+``CrossingTaskEnv`` is the Gymnasium ``Env`` over a batch of one, with the expert's action in
+``info``.
 """
 
 from __future__ import annotations
@@ -118,11 +121,13 @@ LEFT, RIGHT, FORWARD, SWITCH = 0, 1, 2, 3
 #: How the expert chooses between shortest paths (see the module docstring).
 EXPERTS = ("released", "forward_first")
 NUM_NAV_ACTIONS = 3
-_MINIGRID_DONE = 6  # MiniGrid's "done" action: a no-op that counts as a step (used for the switch)
 # MiniGrid's codes (minigrid.core.constants; checked by the tests), kept here so that importing
 # this module (and the task table) does not need minigrid, which is an optional dependency.
 _NUM_TYPES, _NUM_COLORS, _NUM_STATES = 11, 6, 3
-_WALL, _LAVA, _GOAL = 2, 9, 8
+_EMPTY, _WALL, _LAVA, _GOAL = 1, 2, 9, 8
+#: Cell types the agent may step onto (MiniGrid's ``can_overlap``; a crossing layout holds only
+#: empty cells, walls, lava and the goal)
+_CAN_OVERLAP = np.isin(np.arange(_NUM_TYPES), (_EMPTY, _GOAL, _LAVA))
 #: The "lights out" code of every cell of a dark observation: one past MiniGrid's largest codes.
 LIGHTS_OUT = (_NUM_TYPES, _NUM_COLORS, _NUM_STATES)
 #: Vocabulary size of the type, colour and state channels (MiniGrid's codes plus lights out).
@@ -132,6 +137,7 @@ VIEW = 7
 _DIR = ((1, 0), (0, 1), (-1, 0), (0, -1))
 UNREACHABLE = np.iinfo(np.int32).max
 _PREV, _NEXT = np.array([3, 0, 1, 2]), np.array([1, 2, 3, 0])  # d - 1 and d + 1 (mod 4)
+_DIR_VEC = np.array(_DIR)
 
 _REPEAT = 1000  # the released code's repeat_failed_task_for_min_steps on the tasks that use it
 CROSSING_TASKS: dict[str, dict[str, Any]] = {
@@ -360,6 +366,15 @@ class BatchedCrossing:
         for env in self.envs:
             env.gen_obs = _no_obs  # MiniGrid's own view is never needed
         self._dist: list[np.ndarray | None] = [None] * n
+        # sticky corruption reads every env's distance each step: the tables side by side
+        self._dist_stack = (np.empty((n, self.size, self.size, 4), dtype=np.int32)
+                            if corrupt_within is not None and corruption == "sticky" else None)
+        #: each env's agent: cell (x, y), direction (0 east, 1 south, 2 west, 3 north) and steps
+        #: taken this episode. MiniGrid's envs only make the layouts; ``step`` moves the agents.
+        self.agent_pos = np.zeros((n, 2), dtype=np.int64)
+        self.agent_dir = np.zeros(n, dtype=np.int64)
+        self.step_count = np.zeros(n, dtype=np.int64)
+        self._start_pos, self._start_dir = np.zeros((n, 2), dtype=np.int64), np.zeros(n, dtype=np.int64)
         self._released: list[Any] = [None] * n  # released_expert.ReleasedExpert per env, made lazily
         self._expert_cache: np.ndarray | None = None
         #: per env, the MiniGrid seed of the current layout
@@ -385,32 +400,38 @@ class BatchedCrossing:
     def _start(self, i: int, seed: int) -> None:
         env = self.envs[i]
         same_layout = seed == self.layout_seed[i] and self._types[i] is not None
-        env.reset(seed=seed)  # the same seed gives the same layout, start and direction
-        if not same_layout:
+        if not same_layout:  # the same seed would give the same layout, start and direction again
+            env.reset(seed=seed)
+            self._start_pos[i], self._start_dir[i] = env.agent_pos, env.agent_dir
             layout = _encode_grid(env.grid)
             self._grids[i, _PAD:-_PAD, _PAD:-_PAD] = layout
             self._types[i] = layout[:, :, 0]
             self._dist[i] = None
+            if self._dist_stack is not None:
+                self._dist_stack[i] = distance_table(self._types[i])
+                self._dist[i] = self._dist_stack[i]
             self._released[i] = None
             self.layout_seed[i] = seed
             self._layout_steps[i] = 0
+        self.agent_pos[i], self.agent_dir[i], self.step_count[i] = self._start_pos[i], self._start_dir[i], 0
         self._episode_reward[i] = 0.0
         self._closest[i] = np.iinfo(np.int64).max
-        self._update_closest(i)
+        self._update_closest(np.array([i]))
         if self.switch is None:
             self._obs[i] = self._views(np.array([i]))[0]
         else:
             self.lights[i] = False
             self._obs[i] = self._dark
 
-    def _update_closest(self, i: int) -> None:
-        """Sticky corruption's memory: the closest the agent of env ``i`` has been to the goal."""
-        if self.corrupt_within is None or self.corruption != "sticky":
+    def _update_closest(self, idx: np.ndarray) -> None:
+        """Sticky corruption's memory: the closest the agents of envs ``idx`` have been to the goal."""
+        if self._dist_stack is None:
             return
-        (x, y), d = self.envs[i].agent_pos, self.envs[i].agent_dir
-        distance = int(self.distances(i)[x, y, d])
-        if distance != UNREACHABLE:  # lava, or the goal cell after the final step
-            self._closest[i] = min(self._closest[i], distance + 1)  # + 1: upstream's joined goal node
+        pos = self.agent_pos[idx]
+        distance = self._dist_stack[idx, pos[:, 0], pos[:, 1], self.agent_dir[idx]].astype(np.int64)
+        reached = distance != UNREACHABLE  # not lava, nor the goal cell after the final step
+        idx, distance = idx[reached], distance[reached]
+        self._closest[idx] = np.minimum(self._closest[idx], distance + 1)  # + 1: upstream's joined goal node
 
     def _corrupt(self, i: int, distance: int) -> bool:
         if self.corrupt_within is None:
@@ -422,8 +443,7 @@ class BatchedCrossing:
     def _views(self, idx: np.ndarray) -> np.ndarray:
         """MiniGrid's egocentric observation image of envs ``idx``, (k, 7, 7, 3) int64."""
         k = len(idx)
-        pos = np.array([self.envs[i].agent_pos for i in idx], dtype=np.int64).reshape(k, 2)
-        direction = np.array([self.envs[i].agent_dir for i in idx], dtype=np.int64)
+        pos, direction = self.agent_pos[idx], self.agent_dir[idx]
         corner = pos + _VIEW_CORNER[direction] + _PAD
         xs = corner[:, 0, None] + np.arange(VIEW)
         ys = corner[:, 1, None] + np.arange(VIEW)
@@ -458,7 +478,7 @@ class BatchedCrossing:
         done = np.asarray(done, dtype=bool)
         for i in np.flatnonzero(done):
             i = int(i)
-            self._layout_steps[i] += self.envs[i].step_count
+            self._layout_steps[i] += self.step_count[i]
             repeat = self._episode_reward[i] == 0 and self._layout_steps[i] < self.repeat_failed_for
             self._start(i, int(self.layout_seed[i]) if repeat else self._new_layout_seed())
         if done.any():
@@ -479,8 +499,7 @@ class BatchedCrossing:
     def expert_distance(self) -> np.ndarray:
         """Each env's shortest-path distance (steps) from the agent's state to the goal, (num_envs,)."""
         out = np.empty(self.num_envs, dtype=np.int64)
-        for i, env in enumerate(self.envs):
-            (x, y), d = env.agent_pos, env.agent_dir
+        for i, ((x, y), d) in enumerate(zip(self.agent_pos, self.agent_dir)):
             out[i] = self.distances(i)[x, y, d]
         return out
 
@@ -492,20 +511,26 @@ class BatchedCrossing:
         """
         if self._expert_cache is None:
             out = np.empty(self.num_envs, dtype=np.int64)
-            for i, env in enumerate(self.envs):
-                (x, y), d = env.agent_pos, env.agent_dir
-                dist = self.distances(i)
-                if self._corrupt(i, int(dist[x, y, d])):
+            for i, ((x, y), d) in enumerate(zip(self.agent_pos.tolist(), self.agent_dir.tolist())):
+                if self._corrupt(i, int(self.distances(i)[x, y, d])):
                     out[i] = self.rng.integers(NUM_NAV_ACTIONS)
                 else:
-                    out[i] = self._shortest_path_action(i, int(x), int(y), int(d))
+                    out[i] = self._shortest_path_action(i, x, y, d)
             self._expert_cache = out
         return self._expert_cache.copy()
 
     def clean_expert_actions(self) -> np.ndarray:
         """The uncorrupted expert's action in every env's current state, (num_envs,) int64."""
-        return np.array([self._shortest_path_action(i, int(env.agent_pos[0]), int(env.agent_pos[1]),
-                                                    int(env.agent_dir)) for i, env in enumerate(self.envs)])
+        return np.array([self._shortest_path_action(i, x, y, d)
+                         for i, ((x, y), d) in enumerate(zip(self.agent_pos.tolist(), self.agent_dir.tolist()))])
+
+    def minigrid_env(self, i: int):
+        """Env ``i``'s MiniGrid ``CrossingEnv`` (its layout) with the agent set where this env's agent
+        is: for rendering, and for checks against MiniGrid's own functions (``gen_obs``, ``step``)."""
+        env = self.envs[i]
+        env.agent_pos, env.agent_dir = tuple(int(v) for v in self.agent_pos[i]), int(self.agent_dir[i])
+        env.step_count = int(self.step_count[i])
+        return env
 
     def _shortest_path_action(self, i: int, x: int, y: int, d: int) -> int:
         if self.expert == "released":
@@ -528,25 +553,35 @@ class BatchedCrossing:
         if ((a < 0) | (a >= self.num_actions)).any():
             raise ValueError(f"actions must be in 0..{self.num_actions - 1}, got {a}")
         n = self.num_envs
-        rewards = np.zeros(n, dtype=np.float32)
-        terminated = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
+        every = np.arange(n)
+        # MiniGridEnv.step, for all envs at once: turn, or step forward onto a cell that allows it;
+        # the goal and lava end the episode; the switch is MiniGrid's no-op "done" action
+        self.step_count += 1
+        front = self.agent_pos + _DIR_VEC[self.agent_dir]
+        front_type = self._grids[every, front[:, 0] + _PAD, front[:, 1] + _PAD, 0]
+        forward = a == FORWARD
+        move = forward & _CAN_OVERLAP[front_type]
+        self.agent_pos[move] = front[move]
+        self.agent_dir[a == LEFT] = _PREV[self.agent_dir[a == LEFT]]
+        self.agent_dir[a == RIGHT] = _NEXT[self.agent_dir[a == RIGHT]]
+        reached = forward & (front_type == _GOAL)
+        terminated = reached | (forward & (front_type == _LAVA))
+        truncated = self.step_count >= self.max_steps
+        reward = np.where(reached, 1 - 0.9 * (self.step_count / self.max_steps), 0.0)  # MiniGrid's _reward
+        self._episode_reward += reward
+        self._update_closest(every)
         switch, lights, out = self.switch, self.lights, self._obs
-        for i, env in enumerate(self.envs):
-            ai = int(a[i])
-            if switch is not None:
-                lights[i] = (lights[i] or ai == SWITCH) if switch == "once" else ai == SWITCH
-            _, r, term, trunc, _ = env.step(_MINIGRID_DONE if ai == SWITCH else ai)
-            rewards[i], terminated[i], truncated[i] = r, term, trunc
-            self._episode_reward[i] += r
-            self._update_closest(i)
+        if switch == "once":
+            lights |= a == SWITCH
+        elif switch == "faulty":
+            lights[:] = a == SWITCH
         lit = np.flatnonzero(lights)
         if len(lit) < n:
             out[:] = self._dark
         if len(lit):
             out[lit] = self._views(lit)
         self._expert_cache = None
-        return out.copy(), rewards, terminated, truncated, {}
+        return out.copy(), reward.astype(np.float32), terminated, truncated, {}
 
 
 class CrossingTaskEnv(gym.Env):
@@ -577,4 +612,4 @@ class CrossingTaskEnv(gym.Env):
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), self._info()
 
     def render(self) -> str | None:
-        return str(self.core.envs[0]) if self.render_mode == "ansi" else None
+        return str(self.core.minigrid_env(0)) if self.render_mode == "ansi" else None
