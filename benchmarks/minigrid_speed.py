@@ -10,8 +10,9 @@ Prints, in one process and one torch thread:
      episodes, a new layout each, as late in training);
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
      end-to-end environment steps per second and the implied time per 1M steps; as it runs, with
-     the expert in Python, and acting through the dense input product instead of the model's
-     folded input table (each as before those were written); with ``--method gail`` also with the
+     the expert in Python, acting by the 147 rows of the folded input table instead of the 49
+     of its per-content table, and acting through the dense input product (each as before those
+     were written); with ``--method gail`` also with the
      discriminator's input layer as the dense product (before ``minigrid_model.cell_gate_inputs``);
   4. one evaluation of 200 episodes of an untrained policy, each way.
 Each row gives steps per second of wall time and of this process's CPU time (one thread; the
@@ -117,6 +118,16 @@ def _dense_acting():
     return mock.patch.object(MiniGridActorCritic, "input_projection", input_projection)
 
 
+def _folded_rows_acting():
+    """A context in which the MiniGrid model acts by the 147 rows of ``folded_table`` per
+    observation, as before ``content_table``."""
+    from unittest import mock
+
+    from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+
+    return mock.patch.object(MiniGridActorCritic, "content_table", lambda self, code: (None, None))
+
+
 def evaluation_speed(task: str, episodes: int = 200) -> tuple[int, float, float]:
     from coopnav_advisor.ppo import TrainConfig
     from coopnav_advisor.ppo.ppo import build_run_model, evaluate
@@ -171,6 +182,9 @@ def main() -> None:
                  train_speed(args.task, args.train_steps, args.method)))
     with _python_expert():
         rows.append((f"train() {args.method}, the expert in Python", train_speed(args.task, args.train_steps, args.method)))
+    with _folded_rows_acting():
+        rows.append((f"train() {args.method}, acting by the 147 rows of folded_table",
+                     train_speed(args.task, args.train_steps, args.method)))
     with _dense_acting():
         rows.append((f"train() {args.method}, acting through the dense input product",
                      train_speed(args.task, args.train_steps, args.method)))
@@ -179,6 +193,8 @@ def main() -> None:
             rows.append(("train() gail, the discriminator's input by the dense product",
                          train_speed(args.task, args.train_steps, args.method)))
     rows.append(("evaluate(), 200 episodes, untrained policy (episode steps)", evaluation_speed(args.task)))
+    with _folded_rows_acting():
+        rows.append(("evaluate(), the same, acting by the 147 rows of folded_table", evaluation_speed(args.task)))
     with _dense_acting():
         rows.append(("evaluate(), the same, acting through the dense input product", evaluation_speed(args.task)))
     print(f"{'':72s} {'steps/s':>9s} {'min per 1M':>11s} {'CPU steps/s':>12s} {'CPU min per 1M':>15s}")

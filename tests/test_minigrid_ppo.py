@@ -13,7 +13,7 @@ from coopnav_advisor.grid.crossing import LIGHTS_OUT, OBS_VOCAB, BatchedCrossing
 from coopnav_advisor.ppo import TrainConfig, load_checkpoint, train
 from coopnav_advisor.experiments import minigrid_report
 from coopnav_advisor.ppo.cli import config_from_args, main
-from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+from coopnav_advisor.ppo.minigrid_model import MAX_CONTENTS, MiniGridActorCritic
 from coopnav_advisor.ppo.models import build_model
 from coopnav_advisor.ppo.recurrence import masked_lstm
 
@@ -188,6 +188,36 @@ def test_acting_uses_the_folded_table_and_rebuilds_it_when_the_weights_change():
         model.load_state_dict(other.state_dict())  # an in-place copy, as a resumed run's
         torch.testing.assert_close(model.input_projection(obs), dense(), atol=1e-5, rtol=1e-5)
         assert model._folded is not second
+
+
+def test_acting_by_cell_contents_grows_its_vocabulary_and_falls_back_beyond_it():
+    torch.manual_seed(4)
+    model = MiniGridActorCritic(3)
+    lstm = model.lstm
+    palette = torch.tensor([[0, 0, 0], [1, 0, 0], [2, 5, 0], [9, 0, 0], [8, 1, 0], list(LIGHTS_OUT)])
+
+    def dense(obs):
+        return model.encode(obs) @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+
+    with torch.no_grad():
+        few = palette[torch.randint(0, 4, (20, 7, 7))]  # four contents
+        torch.testing.assert_close(model.input_projection(few), dense(few), atol=1e-5, rtol=1e-5)
+        assert len(model._contents) == 4 and model._content[1].shape == (49 * 4, 4 * model.hidden)
+        table = model._content[1]
+        model.input_projection(few)
+        assert model._content[1] is table  # nothing new, the same parameters: the cached table
+        more = palette[torch.randint(0, 6, (20, 7, 7))]  # two contents more: the table grows
+        torch.testing.assert_close(model.input_projection(more), dense(more), atol=1e-5, rtol=1e-5)
+        assert len(model._contents) == 6
+        torch.testing.assert_close(model.input_projection(few), dense(few), atol=1e-5, rtol=1e-5)
+        many = _obs(20)  # random contents, hundreds of them: the 147 rows of the folded table
+        torch.testing.assert_close(model.input_projection(many), dense(many), atol=1e-5, rtol=1e-5)
+        assert len(model._contents) == 6 < MAX_CONTENTS
+    optimizer = torch.optim.Adam(model.parameters(), lr=0.1, fused=True)  # an update moves the weights
+    model.input_projection(more).pow(2).sum().backward()
+    optimizer.step()
+    with torch.no_grad():
+        torch.testing.assert_close(model.input_projection(more), dense(more), atol=1e-5, rtol=1e-5)
 
 
 def _tiny(task: str, method: str, tmp_path, **kw) -> TrainConfig:

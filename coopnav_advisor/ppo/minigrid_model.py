@@ -23,7 +23,10 @@ PackedSequence, and acting faster than the dense input layer:
   ``folded_table`` holds, per (cell, channel, value), the 4H-vector that value adds to the gate
   inputs, and an observation's gate inputs are one ``embedding_bag`` sum of the 147 rows its cells
   select: 3x faster than the dense product on a rollout step of 20 envs, 2x on an evaluation
-  batch of 200. The table is rebuilt when the parameters change (once per update).
+  batch of 200. ``content_table`` folds once more, per (cell, cell content) over the few contents
+  seen so far (at most ``MAX_CONTENTS``), so that an observation sums 49 rows; inputs with more
+  contents than that use the 147 rows. Both tables are rebuilt when the parameters change (once
+  per update).
 - The recurrence with episode resets runs in ``coopnav_advisor.ppo.recurrence.masked_lstm``, whose
   backward pass is hand-written.
 """
@@ -38,7 +41,12 @@ from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 from coopnav_advisor.ppo.models import add_policy_heads, add_start_state, init_lstm
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
-__all__ = ["MiniGridActorCritic", "cell_gate_inputs"]
+__all__ = ["MiniGridActorCritic", "cell_gate_inputs", "MAX_CONTENTS"]
+
+#: Distinct cell contents ``content_table`` folds (a crossing task shows about six); beyond them
+#: acting sums the 147 rows of ``folded_table``.
+MAX_CONTENTS = 16
+_CODES = OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2]  # a cell content (type, colour, state) as one code
 
 
 class MiniGridActorCritic(nn.Module):
@@ -57,6 +65,12 @@ class MiniGridActorCritic(nn.Module):
         self.register_buffer("folded_offsets", (torch.arange(view * view).repeat_interleave(3) * sum(OBS_VOCAB)
                                                 + self.offsets.repeat(view * view)), persistent=False)
         self._folded: tuple | None = None
+        self.register_buffer("code_weights", torch.tensor([OBS_VOCAB[1] * OBS_VOCAB[2], OBS_VOCAB[2], 1]),
+                             persistent=False)
+        # the contents content_table folds, in the order of its rows, and each code's slot (-1: none)
+        self._contents = torch.zeros(0, dtype=torch.long)
+        self._slot_of = torch.full((_CODES,), -1, dtype=torch.long)
+        self._content: tuple | None = None
         self.lstm = nn.LSTM(view * view * 3 * embed_dim, hidden)
         if head_init == "orthogonal":
             lstm = self.lstm
@@ -75,9 +89,13 @@ class MiniGridActorCritic(nn.Module):
     def input_projection(self, obs: torch.Tensor) -> torch.Tensor:
         """(N, 7, 7, 3) int -> (N, 4H): ``encode(obs) @ W_ih^T + b_ih + b_hh``, the LSTM's gate inputs."""
         lstm = self.lstm
-        if not torch.is_grad_enabled():  # acting (rollouts, evaluation): the folded table
-            return F.embedding_bag(obs.reshape(obs.shape[0], -1) + self.folded_offsets, self.folded_table(),
-                                   mode="sum") + (lstm.bias_ih_l0 + lstm.bias_hh_l0)
+        if not torch.is_grad_enabled():  # acting (rollouts, evaluation): the folded tables
+            N = obs.shape[0]
+            code = obs.reshape(N, -1, 3) @ self.code_weights  # (N, cells) content codes; a product is fastest
+            table, rows = self.content_table(code)
+            if table is None:  # too many distinct contents
+                table, rows = self.folded_table(), obs.reshape(N, -1) + self.folded_offsets
+            return F.embedding_bag(rows, table, mode="sum") + (lstm.bias_ih_l0 + lstm.bias_hh_l0)
         self._folded = None  # a forward with gradient comes before every update: act on a fresh table
         return cell_gate_inputs(obs, self.embed, self.offsets, lstm.weight_ih_l0, lstm.bias_ih_l0 + lstm.bias_hh_l0)
 
@@ -103,6 +121,32 @@ class MiniGridActorCritic(nn.Module):
                 folded = torch.cat(parts, dim=1).reshape(-1, w.shape[0])  # (cells * V, 4H)
             self._folded = (key, folded)
         return self._folded[1]
+
+    def content_table(self, code: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(cells x U, 4H) and the rows (N, cells) that observations with cell content codes
+        ``code`` (N, cells) select: row ``c * U + u`` is what content u in cell c adds to the gate
+        inputs, the sum of its three ``folded_table`` rows. U grows as new contents appear;
+        (None, None) once more than ``MAX_CONTENTS`` would be needed. Rebuilt with ``folded_table``.
+        """
+        slot = self._slot_of[code]
+        if (slot < 0).any():
+            new = torch.unique(code[slot < 0])
+            if len(self._contents) + len(new) > MAX_CONTENTS:
+                return None, None
+            self._slot_of[new] = torch.arange(len(self._contents), len(self._contents) + len(new))
+            self._contents = torch.cat([self._contents, new])
+            self._content = None
+            slot = self._slot_of[code]
+        folded = self.folded_table()
+        cells, U = code.shape[1], len(self._contents)
+        if self._content is None or self._content[0] is not folded:
+            per_value = folded.view(cells, sum(OBS_VOCAB), -1)
+            c = self._contents
+            table = (per_value[:, c // (OBS_VOCAB[1] * OBS_VOCAB[2])]
+                     + per_value[:, self.offsets[1] + c // OBS_VOCAB[2] % OBS_VOCAB[1]]
+                     + per_value[:, self.offsets[2] + c % OBS_VOCAB[2]])
+            self._content = (folded, table.reshape(cells * U, -1), torch.arange(cells) * U)
+        return self._content[1], slot + self._content[2]
 
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
