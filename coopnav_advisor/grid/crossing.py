@@ -433,12 +433,13 @@ class BatchedCrossing:
         idx, distance = idx[reached], distance[reached]
         self._closest[idx] = np.minimum(self._closest[idx], distance + 1)  # + 1: upstream's joined goal node
 
-    def _corrupt(self, i: int, distance: int) -> bool:
+    def _corrupt(self, i: int, x: int, y: int, d: int) -> bool:
+        """Whether env ``i``'s expert acts at random in state (x, y, d)."""
         if self.corrupt_within is None:
             return False
         if self.corruption == "sticky":
             return self._closest[i] <= self.corrupt_within
-        return distance <= self.corrupt_within
+        return self.distances(i)[x, y, d] <= self.corrupt_within
 
     def _views(self, idx: np.ndarray) -> np.ndarray:
         """MiniGrid's egocentric observation image of envs ``idx``, (k, 7, 7, 3) int64."""
@@ -512,7 +513,7 @@ class BatchedCrossing:
         if self._expert_cache is None:
             out = np.empty(self.num_envs, dtype=np.int64)
             for i, ((x, y), d) in enumerate(zip(self.agent_pos.tolist(), self.agent_dir.tolist())):
-                if self._corrupt(i, int(self.distances(i)[x, y, d])):
+                if self._corrupt(i, x, y, d):
                     out[i] = self.rng.integers(NUM_NAV_ACTIONS)
                 else:
                     out[i] = self._shortest_path_action(i, x, y, d)
