@@ -77,3 +77,11 @@ def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
     advisor = [t for t in spec.trials() if t.routine == "advisor"]
     assert advisor[0].params["lr"] == pytest.approx(0.003487802515319415) and advisor[0].params["alpha"] == 16.0
     assert counts["table_a5_minigrid"] == 8 * len(METHODS) * 50
+    # the one-machine Table A.5 columns: every routine, the same released draws (the first 25 or 10)
+    assert counts["wc_corrupt_table_a5"] == counts["lc_once_switch_table_a5"] == len(METHODS) * 25
+    assert counts["table_a5_other_minigrid"] == 6 * len(METHODS) * 10
+    first = {(t.routine, t.draw): t.params for t in load_spec(SPECS / "wc_corrupt_table_a5.toml").trials()}
+    for name in ("lc_once_switch_table_a5", "table_a5_other_minigrid"):
+        for t in load_spec(SPECS / f"{name}.toml").trials():
+            drawn = {k: v for k, v in t.params.items() if k != "seed"}
+            assert drawn == {k: v for k, v in first[(t.routine, t.draw)].items() if k != "seed"}, name
