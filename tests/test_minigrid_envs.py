@@ -327,6 +327,9 @@ def test_gymnasium_view():
     assert info["expert_action"] in (0, 1, 2) and info["lights"] is False
     obs, r, term, trunc, info = env.step(SWITCH)
     assert info["lights"] is True and isinstance(env.render(), str)
+    assert ">>" in env.render()  # MiniGrid draws the agent facing east as ">>", at its start
+    env.step(LEFT)  # the render follows the batched core's agent
+    assert "^^" in env.render() and ">>" not in env.render()
 
 
 def _clean_expert(env: BatchedCrossing) -> np.ndarray:

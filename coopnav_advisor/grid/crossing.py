@@ -613,4 +613,4 @@ class CrossingTaskEnv(gym.Env):
         return obs[0], float(r[0]), bool(term[0]), bool(trunc[0]), self._info()
 
     def render(self) -> str | None:
-        return str(self.core.minigrid_env(0)) if self.render_mode == "ansi" else None
+        return self.core.minigrid_env(0).pprint_grid() if self.render_mode == "ansi" else None
