@@ -17,29 +17,8 @@ import copy
 import statistics
 import time
 
-import numpy as np
 import torch
-
-
-def update_case(task: str, method: str = "advisor"):
-    """(model, ppo_update(model, optimizer) closure, the config) for one rollout of ``task``."""
-    from coopnav_advisor.grid import make_batched
-    from coopnav_advisor.ppo import TrainConfig
-    from coopnav_advisor.ppo.ppo import build_run_model
-    from coopnav_advisor.ppo.rollout import RolloutCollector, gae
-    from coopnav_advisor.ppo.routines import plan
-    from coopnav_advisor.ppo.update import UpdateSettings, ppo_update
-
-    c = TrainConfig(task=task, method=method).resolved()
-    torch.manual_seed(0)
-    model = build_run_model(c)
-    env = make_batched(task, c.num_envs, seed=0, **c.env_kwargs())
-    rollout = RolloutCollector(env, model, np.random.default_rng(0)).collect(c.rollout_steps, [0.0] * c.rollout_steps)
-    advantages = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value, c.gamma, c.gae_lambda)
-    stage = plan(method, c.total_steps)[-1].at(0)
-    settings = UpdateSettings(c.epochs, c.num_minibatches, c.clip, c.ent_coef, c.vf_coef, c.max_grad_norm, c.alpha,
-                              None, c.clip_value_loss, c.norm_adv, c.adv_norm_scope)
-    return model, (lambda m, opt: ppo_update(m, opt, rollout, advantages, stage, settings)), c
+from recurrence_speed import ppo_update_parts
 
 
 def _median_pair(first, second, repeats: int) -> tuple[float, float]:
@@ -63,7 +42,7 @@ def main() -> None:
     print("| median ms | fused Adam | single-tensor Adam | speed-up |")
     print("|---|---|---|---|")
     for task in ("wc_corrupt", "lc_once_switch", "poisoned_doors"):
-        model, update, c = update_case(task)
+        model, update, c = ppo_update_parts(task)
         fused_model, single_model = model, copy.deepcopy(model)
         fused = torch.optim.Adam(fused_model.parameters(), lr=c.lr, eps=c.adam_eps, fused=True)
         single = torch.optim.Adam(single_model.parameters(), lr=c.lr, eps=c.adam_eps, foreach=False)

@@ -56,7 +56,9 @@ def gru_case(T: int, B: int, H: int):
     return lambda: masked_gru(gi, h0, keep, weight, bias).sum().backward()
 
 
-def ppo_update_case(task: str, method: str = "advisor"):
+def ppo_update_parts(task: str, method: str = "advisor"):
+    """(model, update, config) for one rollout of ``task`` under the released settings:
+    ``update(model, optimizer)`` runs one PPO update (4 epochs x 2 minibatches) on it."""
     from coopnav_advisor.grid import make_batched
     from coopnav_advisor.ppo import TrainConfig
     from coopnav_advisor.ppo.ppo import build_run_model
@@ -73,8 +75,13 @@ def ppo_update_case(task: str, method: str = "advisor"):
     stage = plan(method, c.total_steps)[-1].at(0)
     settings = UpdateSettings(c.epochs, c.num_minibatches, c.clip, c.ent_coef, c.vf_coef, c.max_grad_norm, c.alpha,
                               None, c.clip_value_loss, c.norm_adv, c.adv_norm_scope)
+    return model, (lambda m, optimizer: ppo_update(m, optimizer, rollout, advantages, stage, settings)), c
+
+
+def ppo_update_case(task: str, method: str = "advisor"):
+    model, update, c = ppo_update_parts(task, method)
     optimizer = torch.optim.Adam(model.parameters(), lr=c.lr)
-    return lambda: ppo_update(model, optimizer, rollout, advantages, stage, settings)
+    return lambda: update(model, optimizer)
 
 
 def gail_discriminator_case():
