@@ -67,6 +67,25 @@ def test_reproduce_minigrid_script_forwards_to_its_spec(tmp_path):
     assert result.stdout.strip() == f"advisor-sweep run {SPECS / 'minigrid_issue6.toml'} --out o --jobs 3"
 
 
+def test_table_a5_minigrid_script_runs_the_three_sweeps_in_order_past_a_failure(tmp_path):
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    log = tmp_path / "calls"
+    # the fake sweep fails the first time, as a sweep with failed trials does
+    (fake / "advisor-sweep").write_text(f'#!/bin/sh\necho "$*" >> {log}\n[ "$(wc -l < {log})" -gt 1 ]\n')
+    (fake / "advisor-sweep").chmod(0o755)
+    env = {**os.environ, "PATH": f"{fake}:{os.environ['PATH']}", "RUNS": "r", "JOBS": "2"}
+    result = subprocess.run(["bash", "scripts/table_a5_minigrid.sh"], capture_output=True, text=True, cwd=ROOT, env=env)
+    assert result.returncode == 0 and "wc_corrupt_table_a5 ended with status 1" in result.stderr
+    specs = "coopnav_advisor/experiments/specs"
+    assert log.read_text().splitlines() == [
+        f"run {specs}/{spec}.toml --out r/{out} --jobs 2 --threads 1"
+        for spec, out in (("wc_corrupt_table_a5", "wc_corrupt"), ("lc_once_switch_table_a5", "lc_once_switch"),
+                          ("table_a5_other_minigrid", "other_minigrid"))]
+    for spec in ("wc_corrupt_table_a5", "lc_once_switch_table_a5", "table_a5_other_minigrid"):
+        assert (ROOT / specs / f"{spec}.toml").is_file()
+
+
 def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
     counts = {}
     for path in sorted(SPECS.glob("*.toml")):

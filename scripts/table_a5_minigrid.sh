@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Table A.5's MiniGrid columns on one machine: the three sweeps one after another, in the order
+# they are to finish (WC Corrupt, LC Once Switch, then the other six tasks). Each sweep keeps its
+# finished trials and resumes a killed one, so after an interruption the same command goes on
+# where it stopped; a sweep that is complete only checks its trials and hands over to the next.
+#
+#     RUNS=../runs/sweeps JOBS=2 scripts/table_a5_minigrid.sh      (from the checkout)
+#
+# A sweep that ends with failed trials is reported here and the next one still starts; run the
+# same command again to retry them.
+set -uo pipefail
+RUNS=${RUNS:-../runs/sweeps}
+JOBS=${JOBS:-2}
+SPECS=coopnav_advisor/experiments/specs
+for sweep in wc_corrupt_table_a5:wc_corrupt lc_once_switch_table_a5:lc_once_switch \
+             table_a5_other_minigrid:other_minigrid; do
+    spec=${sweep%%:*}
+    out=${sweep##*:}
+    advisor-sweep run "$SPECS/$spec.toml" --out "$RUNS/$out" --jobs "$JOBS" --threads 1 \
+        || echo "table_a5_minigrid.sh: $spec ended with status $?; going on with the next sweep" >&2
+done
