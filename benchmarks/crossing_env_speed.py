@@ -9,9 +9,10 @@ module, then per task and batch size:
 1. steps both with the same actions for 3000 steps (60% the expert's, the rest random) and
    checks that observations, rewards, episode ends, the expert's actions (the corrupt expert's
    random draws included) and the new episodes are identical;
-2. times a batched step (with ``reset_done``) of each, alternating, with random actions (early in
-   training: long episodes, or many lava deaths) and following the expert (late in training:
-   short episodes, a new layout every few dozen steps); prints the median microseconds.
+2. times a batched step (with ``reset_done``) of each, alternating, with random actions, the
+   switch included (early in training: long episodes, or many lava deaths) and following the
+   expert (late in training: short episodes, a new layout every few dozen steps; the expert never
+   uses the switch, so the switch tasks stay dark); prints the median microseconds.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ def step_us(module, task: str, n: int, steps: int, follow: bool) -> float:
     rng = np.random.default_rng(0)
     start = time.perf_counter()
     for _ in range(steps):
-        actions = env.expert_actions() if follow else rng.integers(0, 3, n)
+        actions = env.expert_actions() if follow else rng.integers(0, env.num_actions, n)  # the switch too
         _, _, term, trunc, _ = env.step(actions)
         env.reset_done(term | trunc)
     return (time.perf_counter() - start) / steps * 1e6

@@ -73,3 +73,12 @@ def load_checkpoint(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     if not isinstance(tensors, dict):
         raise CheckpointError(f"checkpoint {str(path)!r} does not hold a dict of tensors")
     return tensors, card
+
+
+def load_fused_adam_state(optimizer: torch.optim.Adam, state: dict[str, Any]) -> None:
+    """Load an Adam ``state`` into the fused ``optimizer`` and keep it fused: ``load_state_dict``
+    copies the saved param groups' flags, so a state saved by an earlier single-tensor or foreach
+    Adam would otherwise switch it back (the same formula, slower)."""
+    optimizer.load_state_dict(state)
+    for group in optimizer.param_groups:
+        group.update(foreach=None, fused=True)

@@ -100,8 +100,16 @@ def test_every_env_of_a_batch_moves_as_minigrid_moves_its_agent(task):
     for i, ref in enumerate(refs):
         ref.reset(seed=int(env.layout_seed[i]))
         assert set(np.unique(env.grid_types(i))) <= {1, 2, 8, 9}  # empty, wall, goal, lava: nothing else to enter
+    sticky = c["corrupt_within"] is not None
+
+    def closest_now(i, closest):  # the corrupt expert's memory, from MiniGrid's agent (+ 1: upstream's count)
+        (x, y), d = refs[i].agent_pos, refs[i].agent_dir
+        distance = int(distance_table(env.grid_types(i))[x, y, d])
+        return closest if distance == UNREACHABLE else min(closest, distance + 1)
+
+    closest = [closest_now(i, np.iinfo(np.int64).max) for i in range(n)] if sticky else None
     rng = np.random.default_rng(1)
-    ends = goals = 0
+    ends = goals = replays = 0
     for _ in range(400):
         random = rng.choice(env.num_actions, n, p=[0.2, 0.2, 0.5, 0.1] if env.num_actions == 4 else [0.25, 0.25, 0.5])
         actions = np.where(rng.random(n) < 0.7, env.clean_expert_actions(), random)  # the expert reaches goals
@@ -111,12 +119,21 @@ def test_every_env_of_a_batch_moves_as_minigrid_moves_its_agent(task):
             assert (tuple(env.agent_pos[i]), env.agent_dir[i], env.step_count[i]) == (
                 tuple(ref.agent_pos), ref.agent_dir, ref.step_count)
             assert (r[i], term[i], trunc[i]) == (np.float32(ref_r), ref_term, ref_trunc)
+            if sticky:
+                closest[i] = closest_now(i, closest[i])
         done = term | trunc
         ends, goals = ends + int(done.sum()), goals + int((r > 0).sum())
+        seeds = env.layout_seed.copy()
         env.reset_done(done)
+        replays += int((done & (env.layout_seed == seeds)).sum())
         for i in np.flatnonzero(done):
             refs[i].reset(seed=int(env.layout_seed[i]))
+            if sticky:
+                closest[i] = closest_now(i, np.iinfo(np.int64).max)
+        if sticky:
+            assert env._closest.tolist() == closest
     assert ends >= 20 and goals >= 5
+    assert replays > 0  # failed layouts were replayed (all three tasks replay them)
 
 
 def test_views_match_minigrid_in_every_direction_and_position():

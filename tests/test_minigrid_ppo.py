@@ -220,6 +220,22 @@ def test_acting_by_cell_contents_grows_its_vocabulary_and_falls_back_beyond_it()
         torch.testing.assert_close(model.input_projection(more), dense(more), atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("contents", [MAX_CONTENTS, MAX_CONTENTS + 1])
+def test_acting_folds_at_most_max_contents(contents):
+    torch.manual_seed(5)
+    model = MiniGridActorCritic(3)
+    codes = torch.randperm(OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2])[:contents]
+    palette = torch.stack([codes // (OBS_VOCAB[1] * OBS_VOCAB[2]), codes // OBS_VOCAB[2] % OBS_VOCAB[1],
+                           codes % OBS_VOCAB[2]], -1)
+    obs = palette[torch.arange(20 * 49) % contents].view(20, 7, 7, 3)  # every content present
+    lstm = model.lstm
+    with torch.no_grad():
+        dense = model.encode(obs) @ lstm.weight_ih_l0.t() + lstm.bias_ih_l0 + lstm.bias_hh_l0
+        torch.testing.assert_close(model.input_projection(obs), dense, atol=1e-5, rtol=1e-5)
+    folded = contents <= MAX_CONTENTS
+    assert len(model._contents) == (contents if folded else 0) and (model._content is not None) == folded
+
+
 def _tiny(task: str, method: str, tmp_path, **kw) -> TrainConfig:
     return TrainConfig(task=task, method=method, total_steps=64, num_envs=4, rollout_steps=8, num_minibatches=2,
                        epochs=1, max_steps=24, eval_every=32, eval_episodes=3, out_dir=str(tmp_path),

@@ -289,6 +289,33 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
         resume(run, progress=False)
 
 
+def test_a_resume_point_saved_by_the_single_tensor_adam_resumes_fused(tmp_path, monkeypatch):
+    from coopnav_advisor.ppo import ppo as ppo_module
+
+    cfg = _cfg(tmp_path, eval_every=500, total_steps=1000)
+    run = tmp_path / "poisoned_doors-advisor-s0"
+    real_update = kill_at_call(monkeypatch, ppo_module, "ppo_update", 7)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg)
+    monkeypatch.setattr(ppo_module, "ppo_update", real_update)
+    saved, card = checkpoint.load_checkpoint(run / "checkpoints" / "last.pt")
+    assert all(group["fused"] for group in saved["optimizer"]["param_groups"])
+    for group in saved["optimizer"]["param_groups"]:  # as the code before the fused Adam saved it
+        group.update(fused=None, foreach=None)
+    checkpoint.save_checkpoint(run / "checkpoints" / "last.pt", saved, card)
+    groups = []
+    real_restore = ppo_module._restore
+
+    def spy_restore(run_dir, model, optimizer, rng, *extras):
+        counters = real_restore(run_dir, model, optimizer, rng, *extras)
+        groups.extend(dict(g) for g in optimizer.param_groups)
+        return counters
+
+    monkeypatch.setattr(ppo_module, "_restore", spy_restore)
+    assert resume(run, progress=False)["steps"] == 1000
+    assert groups and all(g["fused"] and not g["foreach"] for g in groups)
+
+
 def test_resume_of_a_run_without_a_checkpoint_says_so(tmp_path):
     from coopnav_advisor.runs import RunDirectory
 

@@ -6,8 +6,9 @@ Random-search sweeps (the grid tasks) get the paper's statistics (appendix A.9):
   maximum, over m = 10 draws, of the final validation reward, estimated from all n draws of the
   routine (``stats.expected_max``), with its 25th-75th percentile bootstrap band; the paper's
   value stands beside it and the best of each column is bold. A cell with fewer than m draws
-  (none included, as in a sweep still running) says so instead of a number. ``table.csv``: the same cells, and whether the paper's value
-  lies in the band.
+  (none included, as in a sweep still running) says so instead of a number. ``table.csv``: the
+  same cells, a row for each routine with a finished draw, and whether the paper's value lies in
+  the band.
 - ``expected_max_vs_steps.png`` (Fig. 5): that expected max at every evaluation step, one line
   per routine, with the 25th-75th percentile band of a 500-resample bootstrap.
 - ``expected_max_vs_budget.png``: the expected max of the final reward against m = 1 .. n.

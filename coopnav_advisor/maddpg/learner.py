@@ -39,6 +39,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from coopnav_advisor.actors import Actor, action_softmax, gumbel_softmax_sample
+from coopnav_advisor.checkpoint import load_fused_adam_state
 from coopnav_advisor.critics import make_critic
 from coopnav_advisor.losses import advisor_weight, squared_l2_distance
 
@@ -361,26 +362,19 @@ class MADDPGLearner:
         self.actor_target.load_state_dict(state["actor_target"])
         self.critic.load_state_dict(state["critic"])
         self.critic_target.load_state_dict(state["critic_target"])
-        _load_adam(self.actor_optim, state["actor_optim"])
-        _load_adam(self.critic_optim, state["critic_optim"])
+        load_fused_adam_state(self.actor_optim, state["actor_optim"])
+        load_fused_adam_state(self.critic_optim, state["critic_optim"])
         for scheduler, s in zip(self.schedulers, state["schedulers"]):
             scheduler.load_state_dict(s)
         if self.aux_actor is not None:
             self.aux_actor.load_state_dict(state["aux_actor"])
-            _load_adam(self.aux_optim, state["aux_optim"])
+            load_fused_adam_state(self.aux_optim, state["aux_optim"])
 
 
 def _adam(params, lr: float) -> torch.optim.Adam:
     """Adam with its fused kernel: one call per step for all of a network's parameters (the
     small networks' steps are otherwise mostly per-tensor overhead); the same update up to float rounding."""
     return torch.optim.Adam(params, lr=lr, fused=True)
-
-
-def _load_adam(optim: torch.optim.Adam, state: dict) -> None:
-    """Load an Adam state; one saved by the earlier foreach Adam steps on fused too."""
-    optim.load_state_dict(state)
-    for group in optim.param_groups:
-        group.update(foreach=None, fused=True)
 
 
 def _set_requires_grad(params: list[torch.Tensor], flag: bool) -> None:

@@ -263,7 +263,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
         extras.discriminator = Discriminator(cfg.task, probe.observation_size, probe.num_actions)
         extras.returns_rms = RunningMeanStd()
     params = [*model.parameters(), *(extras.discriminator.parameters() if extras.discriminator else ())]
-    # fused: Adam's formula in one pass per parameter, 4-5x faster per step than the single-tensor
+    # fused: Adam's formula in one pass per parameter, 3-5x faster per step than the single-tensor
     # loop on the crossing model's 670k parameters (benchmarks/grid_adam_speed.py)
     optimizer = torch.optim.Adam(params, lr=cfg.lr, eps=cfg.adam_eps, fused=True)
     stop_interval = EARLY_STOP_WINDOW * cfg.max_steps
@@ -469,7 +469,7 @@ def _restore(run: RunDirectory, model, optimizer, rng, extras: _Extras) -> dict:
             "delete the directory and start again")
     tensors, _ = checkpoint.load_checkpoint(path)
     model.load_state_dict(tensors["model"])
-    optimizer.load_state_dict(tensors["optimizer"])
+    checkpoint.load_fused_adam_state(optimizer, tensors["optimizer"])  # a point saved before it was fused too
     torch.set_rng_state(tensors["torch_rng"])
     rng.bit_generator.state = tensors["rng"]
     extras.load(tensors.get("extras", {}))
