@@ -91,7 +91,7 @@ class MiniGridActorCritic(nn.Module):
         lstm = self.lstm
         if not torch.is_grad_enabled():  # acting (rollouts, evaluation): the folded tables
             N = obs.shape[0]
-            code = obs.reshape(N, -1, 3) @ self.code_weights  # (N, cells) content codes; a product is fastest
+            code = obs.reshape(N, -1, 3).long() @ self.code_weights  # (N, cells) content codes; a product is fastest
             table, rows = self.content_table(code)
             if table is None:  # too many distinct contents
                 table, rows = self.folded_table(), obs.reshape(N, -1) + self.folded_offsets
