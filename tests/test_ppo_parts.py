@@ -261,8 +261,12 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         train(cfg)
     assert not (run / "summary.json").exists()
-    saved, _ = checkpoint.load_checkpoint(run / "checkpoints" / "last.pt")
+    saved, card = checkpoint.load_checkpoint(run / "checkpoints" / "last.pt")
     assert saved["counters"]["step"] == 1200  # resume points every tenth of the run and at evaluations
+    assert all(group["fused"] for group in saved["optimizer"]["param_groups"])
+    for group in saved["optimizer"]["param_groups"]:  # as the code before the fused Adam saved them
+        group.update(fused=None, foreach=None)
+    checkpoint.save_checkpoint(run / "checkpoints" / "last.pt", saved, card)
     monkeypatch.setattr(ppo_module, "ppo_update", real_update)
 
     restored = {}
@@ -272,6 +276,7 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
         counters = real_restore(run_dir, model, optimizer, rng, *extras)
         restored["model"] = {k: v.clone() for k, v in model.state_dict().items()}
         restored["optimizer"] = copy.deepcopy(optimizer.state_dict())  # training goes on in place
+        restored["groups"] = [dict(g) for g in optimizer.param_groups]
         return counters
 
     monkeypatch.setattr(ppo_module, "_restore", spy_restore)
@@ -281,39 +286,13 @@ def test_resume_continues_a_killed_run(tmp_path, monkeypatch):
     for key, state in saved["optimizer"]["state"].items():
         for name, tensor in state.items():
             torch.testing.assert_close(restored["optimizer"]["state"][key][name], tensor, rtol=0, atol=0)
+    assert all(g["fused"] and not g["foreach"] for g in restored["groups"])  # fused again, whatever it was saved by
     assert summary["steps"] == 2000
     steps = [int(r["step"]) for r in _rows(run / "metrics.csv")]
     assert steps == list(range(100, 2001, 100))  # rows after the checkpoint were dropped, none twice
     assert [int(r["step"]) for r in _rows(run / "eval.csv")] == [500, 1000, 1500, 2000]
     with pytest.raises(ValueError, match="already finished"):
         resume(run, progress=False)
-
-
-def test_a_resume_point_saved_by_the_single_tensor_adam_resumes_fused(tmp_path, monkeypatch):
-    from coopnav_advisor.ppo import ppo as ppo_module
-
-    cfg = _cfg(tmp_path, eval_every=500, total_steps=1000)
-    run = tmp_path / "poisoned_doors-advisor-s0"
-    real_update = kill_at_call(monkeypatch, ppo_module, "ppo_update", 7)
-    with pytest.raises(KeyboardInterrupt):
-        train(cfg)
-    monkeypatch.setattr(ppo_module, "ppo_update", real_update)
-    saved, card = checkpoint.load_checkpoint(run / "checkpoints" / "last.pt")
-    assert all(group["fused"] for group in saved["optimizer"]["param_groups"])
-    for group in saved["optimizer"]["param_groups"]:  # as the code before the fused Adam saved it
-        group.update(fused=None, foreach=None)
-    checkpoint.save_checkpoint(run / "checkpoints" / "last.pt", saved, card)
-    groups = []
-    real_restore = ppo_module._restore
-
-    def spy_restore(run_dir, model, optimizer, rng, *extras):
-        counters = real_restore(run_dir, model, optimizer, rng, *extras)
-        groups.extend(dict(g) for g in optimizer.param_groups)
-        return counters
-
-    monkeypatch.setattr(ppo_module, "_restore", spy_restore)
-    assert resume(run, progress=False)["steps"] == 1000
-    assert groups and all(g["fused"] and not g["foreach"] for g in groups)
 
 
 def test_resume_of_a_run_without_a_checkpoint_says_so(tmp_path):
