@@ -242,6 +242,17 @@ def test_evaluation_keeps_up_when_an_update_spans_several_intervals(tmp_path):
 
 
 # ---- the run directory ---------------------------------------------------------------------------------
+def test_training_flushes_subnormal_floats(tmp_path):
+    torch.set_flush_denormal(False)  # (an earlier test's run may have turned it on)
+    subnormal = torch.tensor([1e-40])  # below float32's smallest normal number (1.2e-38)
+    assert (subnormal * 1.0).item() > 0
+    try:
+        train(_cfg(tmp_path, total_steps=200))
+        assert (subnormal * 1.0).item() == 0.0  # flushed to zero: the slow subnormal path is gone
+    finally:
+        torch.set_flush_denormal(False)
+
+
 def test_a_run_is_never_overwritten(tmp_path):
     cfg = _cfg(tmp_path, total_steps=200)
     train(cfg)

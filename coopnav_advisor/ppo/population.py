@@ -346,6 +346,7 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
     for run, c, again in zip(runs, cfgs, resuming):
         run.start(asdict(c), resume=again)
     torch.set_num_threads(first.torch_threads)
+    torch.set_flush_denormal(True)  # as ppo.train: subnormal floats are slow
 
     models, generators = [], []
     for c in cfgs:  # as ppo.train: the model from the seed, then the rest of the stream drives the run

@@ -232,6 +232,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     (``coopnav_advisor.runs.RunExistsError``). A resumed run restores the networks, the optimiser,
     the counters and the random streams, and starts fresh episodes (the envs' mid-episode states
     are not saved). Returns the summary dict.
+
+    For the rest of the process, torch runs ``torch_threads`` threads and flushes subnormal floats
+    to zero (``torch.set_flush_denormal``).
     """
     cfg = config.resolved()
     run = RunDirectory(Path(cfg.out_dir) / cfg.name)
@@ -249,6 +252,9 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     demos, demo_path = run_demos(cfg) if any(st.demo_updates or st.discriminator_epochs for st in stages) else (None, None)
     run.start(asdict(cfg), resume=resume)
     torch.set_num_threads(cfg.torch_threads)
+    # a saturated LSTM's backward produces subnormal floats, which the CPU handles 5-7x slower
+    # (some sweep draws ran 4x longer); flushing them to zero changes nothing above 1e-38
+    torch.set_flush_denormal(True)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
 
