@@ -242,15 +242,22 @@ def test_evaluation_keeps_up_when_an_update_spans_several_intervals(tmp_path):
 
 
 # ---- the run directory ---------------------------------------------------------------------------------
-def test_training_flushes_subnormal_floats(tmp_path):
-    torch.set_flush_denormal(False)  # (an earlier test's run may have turned it on)
-    subnormal = torch.tensor([1e-40])  # below float32's smallest normal number (1.2e-38)
-    assert (subnormal * 1.0).item() > 0
-    try:
-        train(_cfg(tmp_path, total_steps=200))
-        assert (subnormal * 1.0).item() == 0.0  # flushed to zero: the slow subnormal path is gone
-    finally:
-        torch.set_flush_denormal(False)
+def test_training_flushes_subnormal_floats_and_restores_the_setting(tmp_path, monkeypatch):
+    from coopnav_advisor.ppo import ppo as ppo_module
+    from coopnav_advisor.ppo.recurrence import flushes_subnormals
+
+    seen = []
+    real_update = ppo_module.ppo_update
+
+    def spy(*args, **kwargs):
+        seen.append(flushes_subnormals())
+        return real_update(*args, **kwargs)
+
+    monkeypatch.setattr(ppo_module, "ppo_update", spy)
+    torch.set_flush_denormal(False)
+    train(_cfg(tmp_path, total_steps=200))
+    assert seen and all(seen)  # flushed while training: the slow subnormal path is gone
+    assert not flushes_subnormals()  # and the process's own setting back afterwards
 
 
 def test_a_run_is_never_overwritten(tmp_path):

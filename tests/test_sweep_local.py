@@ -246,3 +246,15 @@ def test_status_budget_of_a_trial_left_to_the_task_default(tmp_path):
     assert _progress(lighthouse, tmp_path / "not-started") == (0, 300_000)
     doors = Trial(task="poisoned_doors", routine="ppo", draw=0, params={"seed": 3, "total_steps": 1234})
     assert _progress(doors, tmp_path / "not-started") == (0, 1234)
+
+
+def test_a_checkpoint_cut_short_before_its_card_is_not_resumed(tmp_path):
+    from coopnav_advisor.experiments.tasks import trainer_for
+
+    for task, name in (("poisoned_doors", "checkpoints/last.pt"), ("coopnav", "checkpoint.pt")):
+        trainer, run_dir = trainer_for(task), tmp_path / task
+        (run_dir / name).parent.mkdir(parents=True)
+        (run_dir / name).write_bytes(b"tensors")  # killed after the tensors, before the card
+        assert trainer.checkpoint_file == name and not trainer.resumable(run_dir)
+        (run_dir / name).with_suffix(".json").write_text("{}")
+        assert trainer.resumable(run_dir)

@@ -62,7 +62,10 @@ class Trainer:
         return (run_dir / self.done_file).is_file()
 
     def resumable(self, run_dir: Path) -> bool:
-        return (run_dir / self.checkpoint_file).is_file()
+        # a checkpoint's card is written after its tensors: a kill between the two leaves a first
+        # checkpoint without its card, which cannot be resumed (later ones keep the earlier card)
+        path = run_dir / self.checkpoint_file
+        return path.is_file() and path.with_suffix(".json").is_file()
 
     def train(self, config: Any, run_dir: Path, resume: bool) -> None:
         """Train (or, with ``resume``, continue) the run of ``config`` in ``run_dir``."""

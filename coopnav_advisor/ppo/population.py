@@ -46,6 +46,7 @@ from coopnav_advisor.ppo.config import TrainConfig
 from coopnav_advisor.ppo.ppo import (EARLY_STOP_WINDOW, EVAL_FIELDS, METRIC_FIELDS, VALIDATION_SEED,
                                      advance_schedules, build_run_model, metrics_row, near_optimal_state,
                                      sampling_seed, save_checkpoint, validation_goals, write_resume_point)
+from coopnav_advisor.ppo.recurrence import flushes_subnormals
 from coopnav_advisor.ppo.rollout import Rollout, gae, sample_actions
 from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, Stage, compose_policy_loss, plan, stage_index, value_loss
 from coopnav_advisor.ppo.stacked import StackedAdam, StackedModel, clip_grad_norm_per_draw
@@ -346,7 +347,6 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
     for run, c, again in zip(runs, cfgs, resuming):
         run.start(asdict(c), resume=again)
     torch.set_num_threads(first.torch_threads)
-    torch.set_flush_denormal(True)  # as ppo.train: subnormal floats are slow
 
     models, generators = [], []
     for c in cfgs:  # as ppo.train: the model from the seed, then the rest of the stream drives the run
@@ -395,6 +395,8 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
     def lr_at(step: int) -> torch.Tensor:
         return lrs * (1.0 - step / first.total_steps) if first.lr_schedule == "linear" else lrs
 
+    flushing = flushes_subnormals()
+    torch.set_flush_denormal(True)  # as ppo.train: subnormal floats are slow
     try:
         last_eval: list[dict[str, float]] = [{} for _ in range(K)]
         while counters["update"] < num_updates:
@@ -441,6 +443,7 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
             bar.update(steps_per_update)
         finals = run_eval(counters["step"])
     finally:
+        torch.set_flush_denormal(flushing)
         bar.close()
         for log in (*metrics_logs, *eval_logs):
             log.close()

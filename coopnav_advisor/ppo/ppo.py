@@ -28,6 +28,7 @@ from coopnav_advisor.ppo.config import TrainConfig
 from coopnav_advisor.ppo.demos import DemoStreams, demo_update, run_demos
 from coopnav_advisor.ppo.gail import Discriminator, RunningMeanStd, gail_update
 from coopnav_advisor.ppo.models import build_model
+from coopnav_advisor.ppo.recurrence import flushes_subnormals
 from coopnav_advisor.ppo.rollout import RolloutCollector, gae, sample_actions
 from coopnav_advisor.ppo.routines import plan, stage_index
 from coopnav_advisor.ppo.update import STAT_NAMES, UpdateSettings, ppo_update
@@ -233,8 +234,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     the counters and the random streams, and starts fresh episodes (the envs' mid-episode states
     are not saved). Returns the summary dict.
 
-    For the rest of the process, torch runs ``torch_threads`` threads and flushes subnormal floats
-    to zero (``torch.set_flush_denormal``).
+    Torch runs ``torch_threads`` threads for the rest of the process, and flushes subnormal floats
+    to zero while the run trains (``torch.set_flush_denormal``; the earlier setting is restored).
     """
     cfg = config.resolved()
     run = RunDirectory(Path(cfg.out_dir) / cfg.name)
@@ -252,9 +253,6 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     demos, demo_path = run_demos(cfg) if any(st.demo_updates or st.discriminator_epochs for st in stages) else (None, None)
     run.start(asdict(cfg), resume=resume)
     torch.set_num_threads(cfg.torch_threads)
-    # a saturated LSTM's backward produces subnormal floats, which the CPU handles 5-7x slower
-    # (some sweep draws ran 4x longer); flushing them to zero changes nothing above 1e-38
-    torch.set_flush_denormal(True)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
 
@@ -305,6 +303,10 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             writer.flush()
         return result
 
+    # a saturated LSTM's backward produces subnormal floats, which the CPU handles 5-7x slower
+    # (some sweep draws ran 4x longer); flushing them to zero changes nothing above 1e-38
+    flushing = flushes_subnormals()
+    torch.set_flush_denormal(True)
     try:
         last_eval: dict[str, float] = {}
         stopped_early = False
@@ -372,6 +374,7 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
                 bar.set_postfix(reward=f"{np.mean(rollout.finished_returns):.3f}", length=f"{np.mean(lengths):.1f}")
         final = run_eval(counters["step"])
     finally:
+        torch.set_flush_denormal(flushing)
         bar.close()
         metrics_log.close()
         eval_log.close()

@@ -34,10 +34,17 @@ from torch.autograd.function import once_differentiable
 
 from coopnav_advisor.ppo import kernels
 
-__all__ = ["masked_lstm", "lstm_cell", "reset_state", "masked_gru"]
+__all__ = ["masked_lstm", "lstm_cell", "reset_state", "masked_gru", "flushes_subnormals"]
 
 #: the backward computes its local derivatives this many steps at a time
 _BLOCK = 16
+
+
+def flushes_subnormals() -> bool:
+    """Whether torch flushes subnormal floats to zero now (``torch.set_flush_denormal``). The
+    trainers turn it on while they train: a saturated LSTM's backward fills with subnormals, which
+    the CPU handles several times slower."""
+    return torch.tensor([1e-40]).mul(1.0).item() == 0.0  # 1e-40 is subnormal in float32
 
 
 def _recurrent_product(xw: torch.Tensor, h: torch.Tensor, weight_hh_t: torch.Tensor,
