@@ -41,12 +41,25 @@ from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 from coopnav_advisor.ppo.models import add_policy_heads, add_start_state, init_lstm
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
-__all__ = ["MiniGridActorCritic", "cell_gate_inputs", "MAX_CONTENTS"]
+__all__ = ["MiniGridActorCritic", "cell_gate_inputs", "cell_codes", "cell_contents", "MAX_CONTENTS"]
 
 #: Distinct cell contents ``content_table`` folds (a crossing task shows about six); beyond them
 #: acting sums the 147 rows of ``folded_table``.
 MAX_CONTENTS = 16
-_CODES = OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2]  # a cell content (type, colour, state) as one code
+#: Cell contents (type, colour, state) as one code each: there are this many codes.
+CODES = OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2]
+_CODE_WEIGHTS = torch.tensor([OBS_VOCAB[1] * OBS_VOCAB[2], OBS_VOCAB[2], 1])
+
+
+def cell_codes(obs: torch.Tensor) -> torch.Tensor:
+    """(..., 7, 7, 3) int observations -> (..., 49) int64: each cell's content as one code."""
+    return obs.reshape(*obs.shape[:-3], -1, 3).long() @ _CODE_WEIGHTS  # a product is the fastest way
+
+
+def cell_contents(codes: torch.Tensor) -> torch.Tensor:
+    """(...,) content codes -> (..., 3): the (type, colour, state) each code stands for."""
+    return torch.stack([codes // (OBS_VOCAB[1] * OBS_VOCAB[2]), codes // OBS_VOCAB[2] % OBS_VOCAB[1],
+                        codes % OBS_VOCAB[2]], -1)
 
 
 class MiniGridActorCritic(nn.Module):
@@ -65,11 +78,9 @@ class MiniGridActorCritic(nn.Module):
         self.register_buffer("folded_offsets", (torch.arange(view * view).repeat_interleave(3) * sum(OBS_VOCAB)
                                                 + self.offsets.repeat(view * view)), persistent=False)
         self._folded: tuple | None = None
-        self.register_buffer("code_weights", torch.tensor([OBS_VOCAB[1] * OBS_VOCAB[2], OBS_VOCAB[2], 1]),
-                             persistent=False)
         # the contents content_table folds, in the order of its rows, and each code's slot (-1: none)
         self._contents = torch.zeros(0, dtype=torch.long)
-        self._slot_of = torch.full((_CODES,), -1, dtype=torch.long)
+        self._slot_of = torch.full((CODES,), -1, dtype=torch.long)
         self._content: tuple | None = None
         self.lstm = nn.LSTM(view * view * 3 * embed_dim, hidden)
         if head_init == "orthogonal":
@@ -91,8 +102,7 @@ class MiniGridActorCritic(nn.Module):
         lstm = self.lstm
         if not torch.is_grad_enabled():  # acting (rollouts, evaluation): the folded tables
             N = obs.shape[0]
-            code = obs.reshape(N, -1, 3).long() @ self.code_weights  # (N, cells) content codes; a product is fastest
-            table, rows = self.content_table(code)
+            table, rows = self.content_table(cell_codes(obs))
             if table is None:  # too many distinct contents
                 table, rows = self.folded_table(), obs.reshape(N, -1) + self.folded_offsets
             return F.embedding_bag(rows, table, mode="sum") + (lstm.bias_ih_l0 + lstm.bias_hh_l0)
@@ -141,10 +151,8 @@ class MiniGridActorCritic(nn.Module):
         cells, U = code.shape[1], len(self._contents)
         if self._content is None or self._content[0] is not folded:
             per_value = folded.view(cells, sum(OBS_VOCAB), -1)
-            c = self._contents
-            table = (per_value[:, c // (OBS_VOCAB[1] * OBS_VOCAB[2])]
-                     + per_value[:, self.offsets[1] + c // OBS_VOCAB[2] % OBS_VOCAB[1]]
-                     + per_value[:, self.offsets[2] + c % OBS_VOCAB[2]])
+            rows = cell_contents(self._contents) + self.offsets  # (U, 3) rows of per_value
+            table = per_value[:, rows[:, 0]] + per_value[:, rows[:, 1]] + per_value[:, rows[:, 2]]
             self._content = (folded, table.reshape(cells * U, -1), torch.arange(cells) * U)
         return self._content[1], slot + self._content[2]
 
@@ -185,13 +193,12 @@ def cell_gate_inputs(obs: torch.Tensor, embed: nn.Embedding, offsets: torch.Tens
     if N < 256:  # the fixed cost of finding the contents outweighs the saving
         return dense()
     # each cell's content as one code, then the distinct codes numbered 0..U-1 (no sort needed)
-    code = ((obs[..., 0] * OBS_VOCAB[1] + obs[..., 1]) * OBS_VOCAB[2] + obs[..., 2]).reshape(N, cells)
-    present = torch.zeros(OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2], dtype=torch.bool, device=obs.device)
+    code = cell_codes(obs)
+    present = torch.zeros(CODES, dtype=torch.bool, device=obs.device)
     present[code] = True
     content_codes = present.nonzero().squeeze(-1)
     which = (present.cumsum(0) - 1)[code]  # (N, cells) index into content_codes
-    contents = torch.stack([content_codes // (OBS_VOCAB[1] * OBS_VOCAB[2]),
-                            content_codes // OBS_VOCAB[2] % OBS_VOCAB[1], content_codes % OBS_VOCAB[2]], -1)
+    contents = cell_contents(content_codes)
     if contents.shape[0] * cells * 2 > in_size:  # too many contents to gain
         return dense()
     # per_cell[c, u] = weight[:, cell c] @ concat(embeddings of content u), c-major like the flatten

@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB
+from coopnav_advisor.ppo.minigrid_model import CODES, cell_codes, cell_contents
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
 __all__ = ["StackedModel", "StackedAdam", "clip_grad_norm_per_draw", "per_draw_linear"]
@@ -132,8 +133,8 @@ class StackedModel(nn.Module):
         table = embed.reshape(-1, embed.shape[-1])
         dense = M < _CONTENTS_TRICK_ROWS
         if not dense:  # the distinct cell contents across all draws (see MiniGridActorCritic)
-            code = ((obs[..., 0] * OBS_VOCAB[1] + obs[..., 1]) * OBS_VOCAB[2] + obs[..., 2]).reshape(K, M, cells)
-            present = torch.zeros(OBS_VOCAB[0] * OBS_VOCAB[1] * OBS_VOCAB[2], dtype=torch.bool)
+            code = cell_codes(obs)  # (K, M, cells)
+            present = torch.zeros(CODES, dtype=torch.bool)
             present[code] = True
             content_codes = present.nonzero().squeeze(-1)
             dense = content_codes.shape[0] * cells * 2 > weight_ih.shape[-1]
@@ -141,8 +142,7 @@ class StackedModel(nn.Module):
             x = table[(obs + offsets).view(K, M, -1) + draw_offset.view(K, 1, 1)].reshape(K, M, -1)
             return torch.baddbmm(bias.unsqueeze(1), x, weight_ih.transpose(1, 2))
         which = (present.cumsum(0) - 1)[code]  # (K, M, cells)
-        contents = torch.stack([content_codes // (OBS_VOCAB[1] * OBS_VOCAB[2]),
-                                content_codes // OBS_VOCAB[2] % OBS_VOCAB[1], content_codes % OBS_VOCAB[2]], -1)
+        contents = cell_contents(content_codes)
         U = contents.shape[0]
         content_embed = table[(contents + offsets).view(1, U, 3) + draw_offset.view(K, 1, 1)].reshape(K, U, -1)
         w = weight_ih.view(K, -1, cells, weight_ih.shape[-1] // cells).permute(0, 2, 1, 3)  # (K, cells, 4H, 24)
