@@ -2,7 +2,7 @@
 
     advisor-sweep run SPEC --out DIR [--jobs N] [--threads T] [--population K] [--ray [ADDRESS]]
     advisor-sweep status DIR [--watch SECONDS]
-    advisor-sweep report DIR [DIR ...] [--report-dir OUT] [--eval-sampling per_run]
+    advisor-sweep report DIR [DIR ...] [--report-dir OUT] [--eval-sampling per_run] [--released CSV]
 
 Every flag is a field of the dataclasses below (``coopnav_advisor.config_cli``).
 """
@@ -59,6 +59,7 @@ class ReportOptions:
         "cli": {"choices": ("shared", "per_run")},
         "help": "Lighthouse: re-test every run's final checkpoint with this evaluation sampling "
                 "(per_run: a stream of each run's own, as the released test) and count those"})
+    released: Optional[str] = None  # grid sweeps: set each draw beside the released search's run of it (released_draws.csv)
 
 
 COMMANDS = {"run": RunOptions, "status": StatusOptions, "report": ReportOptions}
@@ -104,7 +105,8 @@ def _report(options: ReportOptions) -> int:
     from coopnav_advisor.experiments.report import report
 
     for path in report(options.out, m=options.m, reps=options.reps, seed=options.seed, report_dir=options.report_dir,
-                       teacher_episodes=options.teacher_episodes, eval_sampling=options.eval_sampling):
+                       teacher_episodes=options.teacher_episodes, eval_sampling=options.eval_sampling,
+                       released=options.released):
         print(f"wrote {path}")
     return 0
 

@@ -2,9 +2,9 @@
 
 ``TABLE_A5``: appendix Table A.5, the expected maximum validation reward of each of the 15 grid
 routines when the best of 10 random hyperparameter draws is kept, after about 300k steps
-(PoisonedDoors) or 1M steps (the MiniGrid tasks). Recomputed from the released code's own
-result files with ``stats.expected_max(final rewards, 10)``, the PoisonedDoors column comes out
-the same to the two digits printed.
+(PoisonedDoors) or 1M steps (the MiniGrid tasks). Recomputed from the released search's own
+runs (``released``: the last reward of each of the 50 draws, ``stats.expected_max(finals, 10)``),
+every cell comes out the same to the two digits printed.
 
 ``TABLE_A1``: appendix Table A.1, 2D-Lighthouse without an imitation gap (j = i): the share of 25
 runs per routine and view radius i that ended within 5% of optimal after 300k steps.

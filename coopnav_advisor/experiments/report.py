@@ -31,6 +31,9 @@ the plots and aggregates over all of them.
 radius, and a box plot of every run's final episode length).
 
 Grid axes other than the seed split a task into one column per value.
+
+With ``--released results/table_a5/released_draws.csv``, a grid sweep run at the released
+search's draws is also set beside that search's own results, draw by draw (``released``).
 """
 
 from __future__ import annotations
@@ -296,11 +299,12 @@ def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> 
 
 def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500, seed: int = 0,
            report_dir: str | Path | None = None, teacher_episodes: int = 1000,
-           eval_sampling: str | None = None) -> list[Path]:
+           eval_sampling: str | None = None, released: str | Path | None = None) -> list[Path]:
     """Write the reports of the sweep in ``out`` into ``report_dir`` (default ``out``; see the
     module docstring); return their paths. ``teacher_episodes``: CoopNav's teacher evaluations.
     ``eval_sampling``: Lighthouse only, re-test the final checkpoints that way
-    (``lighthouse_report``).
+    (``lighthouse_report``). ``released``: a grid sweep's draws set beside the released search's
+    results for the same draws, read from this ``released_draws.csv`` (``released``).
 
     Several grid-task sweeps (``out`` a list of directories, e.g. one sweep per task) make one
     report over all their tasks, in ``report_dir``: one Table A.5 with a column per task."""
@@ -309,12 +313,14 @@ def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500,
         if len(outs) > 1:
             if eval_sampling is not None:
                 raise SweepError("eval_sampling re-tests one Lighthouse sweep at a time, not a report over several")
-            return _merged_report(outs, m, reps, seed, report_dir)
+            return _merged_report(outs, m, reps, seed, report_dir, released)
         out = outs[0]
     out = Path(out)
     kind = _report_kind(load_plan(out))
     if eval_sampling is not None and kind != "lighthouse":
         raise SweepError(f"eval_sampling re-tests Lighthouse sweeps only; {out} is a {kind} sweep")
+    if released is not None and kind != "grid":
+        raise SweepError(f"released compares random-search grid-task sweeps only; {out} is a {kind} sweep")
     if kind == "coopnav":
         from coopnav_advisor.experiments.coopnav_sweep_report import coopnav_report
 
@@ -324,7 +330,8 @@ def report(out: str | Path | Sequence[str | Path], m: int = 10, reps: int = 500,
 
         return lighthouse_report(out, report_dir, eval_sampling=eval_sampling)
     plan, groups = load_groups(out)
-    return _write_grid_reports(plan["name"], groups, Path(report_dir) if report_dir is not None else out, m, reps, seed)
+    return _write_grid_reports(plan["name"], groups, Path(report_dir) if report_dir is not None else out, m, reps, seed,
+                               released)
 
 
 def _report_kind(plan: dict[str, Any]) -> str:
@@ -334,7 +341,8 @@ def _report_kind(plan: dict[str, Any]) -> str:
     return "lighthouse" if {t.task for t in plan["trials"]} == {"lighthouse"} else "grid"
 
 
-def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: str | Path | None) -> list[Path]:
+def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: str | Path | None,
+                   released: str | Path | None) -> list[Path]:
     if report_dir is None:
         raise SweepError("a report over several sweeps needs --report-dir (where to write it)")
     names, groups, seen = [], [], {}
@@ -350,10 +358,11 @@ def _merged_report(outs: list[Path], m: int, reps: int, seed: int, report_dir: s
                 raise SweepError(f"{group.routine} on {group.column} is in both {seen[key]} and {out}")
             seen[key] = out
             groups.append(group)
-    return _write_grid_reports(" + ".join(names), groups, Path(report_dir), m, reps, seed)
+    return _write_grid_reports(" + ".join(names), groups, Path(report_dir), m, reps, seed, released)
 
 
-def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps: int, seed: int) -> list[Path]:
+def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps: int, seed: int,
+                        released: str | Path | None = None) -> list[Path]:
     dest.mkdir(parents=True, exist_ok=True)
     rows = table_rows(groups, m, reps, seed)
     table = table_markdown(groups, m, rows=rows)
@@ -372,4 +381,9 @@ def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps
                plot_expected_max_vs_budget(groups, dest / "expected_max_vs_budget.png", reps, seed)]
     (dest / "aggregates.md").write_text(f"# {name}: aggregates across tasks\n\n"
                                         + aggregates_markdown(groups, reps, seed))
-    return written + [dest / "aggregates.md"]
+    written.append(dest / "aggregates.md")
+    if released is not None:
+        from coopnav_advisor.experiments.released import write_comparison
+
+        written += write_comparison(groups, released, dest, m, seed=seed)
+    return written

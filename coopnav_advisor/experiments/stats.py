@@ -21,7 +21,8 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
-__all__ = ["expected_max", "expected_max_curve", "bootstrap_expected_max", "BootstrapBand", "max_weights"]
+__all__ = ["expected_max", "expected_max_curve", "bootstrap_expected_max", "bootstrap_expected_max_difference",
+           "BootstrapBand", "max_weights"]
 
 
 class BootstrapBand(NamedTuple):
@@ -90,13 +91,38 @@ def bootstrap_expected_max(
     """
     array = _as_values(values)
     weights = max_weights(array.size, _check_m(m, array.size))
+    indices = _resample_indices(array.size, reps, seed, percentiles)
+    return _band(np.sort(array[indices], axis=1) @ weights, percentiles)
+
+
+def bootstrap_expected_max_difference(
+    values: Sequence[float], others: Sequence[float], m: int, reps: int = 5000, seed: int = 0,
+    percentiles: tuple[float, float] = (2.5, 97.5),
+) -> BootstrapBand:
+    """Paired bootstrap interval of ``expected_max(values, m) - expected_max(others, m)``.
+
+    ``values[k]`` and ``others[k]`` are two results of the same hyperparameter draw k (say two
+    implementations, or two seeds). Each resample draws the n draws with replacement and keeps
+    both results of a drawn draw together, so what the draws share (their hyperparameters) is not
+    counted as a difference. An interval holding 0 says the n draws cannot tell the two apart.
+    """
+    array, other = _as_values(values), _as_values(others)
+    if array.size != other.size:
+        raise ValueError(f"values and others must pair up, got {array.size} and {other.size} results")
+    weights = max_weights(array.size, _check_m(m, array.size))
+    indices = _resample_indices(array.size, reps, seed, percentiles)
+    return _band(np.sort(array[indices], axis=1) @ weights - np.sort(other[indices], axis=1) @ weights, percentiles)
+
+
+def _resample_indices(n: int, reps: int, seed: int, percentiles: tuple[float, float]) -> np.ndarray:
     if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or reps < 1:
         raise ValueError(f"reps must be a positive integer, got {reps!r}")
     low, high = percentiles
     if not 0.0 <= low <= high <= 100.0:
         raise ValueError(f"percentiles must satisfy 0 <= low <= high <= 100, got {percentiles!r}")
-    rng = np.random.default_rng(seed)
-    resamples = np.sort(array[rng.integers(0, array.size, size=(reps, array.size))], axis=1)
-    estimates = resamples @ weights
-    band = np.percentile(estimates, [low, high])
-    return BootstrapBand(float(band[0]), float(band[1]))
+    return np.random.default_rng(seed).integers(0, n, size=(reps, n))
+
+
+def _band(estimates: np.ndarray, percentiles: tuple[float, float]) -> BootstrapBand:
+    low, high = np.percentile(estimates, list(percentiles))
+    return BootstrapBand(float(low), float(high))
