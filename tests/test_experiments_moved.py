@@ -104,3 +104,10 @@ def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
         for t in load_spec(SPECS / f"{name}.toml").trials():
             drawn = {k: v for k, v in t.params.items() if k != "seed"}
             assert drawn == {k: v for k, v in first[(t.routine, t.draw)].items() if k != "seed"}, name
+    # ADVISOR again at the same draws, every environment seed a new one
+    reseeded = load_spec(SPECS / "wc_corrupt_advisor_reseeded.toml").trials()
+    assert len(reseeded) == 25 and {t.routine for t in reseeded} == {"advisor"}
+    for t in reseeded:
+        original = first[("advisor", t.draw)]
+        assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in original.items() if k != "seed"}
+        assert t.params["seed"] != original["seed"]
