@@ -33,13 +33,16 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Sequence
 
 import numpy as np
 
 from coopnav_advisor.experiments.paper import ROUTINE_LABELS, TASK_TITLES
 from coopnav_advisor.experiments.space import released_stream
 from coopnav_advisor.experiments.stats import bootstrap_expected_max_difference, expected_max
+
+if TYPE_CHECKING:  # report imports this module when it writes the comparison
+    from coopnav_advisor.experiments.report import Group
 
 __all__ = ["RELEASED_ENVS", "RELEASED_EXP_TYPES", "RELEASED_DRAWS_CSV", "ReleasedRun", "read_released_tsv",
            "write_released_draws", "load_released_draws", "compare", "write_comparison"]
@@ -144,9 +147,9 @@ def load_released_draws(path: str | Path) -> dict[tuple[str, str], dict[int, Rel
     return table
 
 
-def compare(groups: Sequence[Any], released: dict[tuple[str, str], dict[int, ReleasedRun]], m: int = 10,
+def compare(groups: Sequence[Group], released: dict[tuple[str, str], dict[int, ReleasedRun]], m: int = 10,
             reps: int = 5000, seed: int = 0) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """Pair every group's finished draws (``report.Group``) with the released runs of the same draws.
+    """Pair every group's finished draws with the released runs of the same draws.
 
     Returns (one row per task and routine, one row per shared draw). A routine's row gets the
     expected maxima and the interval only with at least m shared draws.
@@ -228,7 +231,7 @@ def plot_scatter(pairs: list[dict[str, Any]], path: str | Path) -> Path:
     return Path(path)
 
 
-def write_comparison(groups: Sequence[Any], released_csv: str | Path, dest: str | Path, m: int = 10,
+def write_comparison(groups: Sequence[Group], released_csv: str | Path, dest: str | Path, m: int = 10,
                      reps: int = 5000, seed: int = 0) -> list[Path]:
     """Write the comparison files (module docstring) into ``dest``; return their paths."""
     dest = Path(dest)
