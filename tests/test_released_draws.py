@@ -112,4 +112,5 @@ def test_report_sets_each_draw_beside_the_released_run(tmp_path, capsys):
     assert int(row["released_higher"]) == np.sum(theirs[:11] > ours[:11] + 0.05)
     assert float(row["ci_low"]) <= float(row["difference"]) <= float(row["ci_high"])
     assert "| ADV (`advisor`) | 11 |" in (out / "released_comparison.md").read_text()
-    assert (out / "released_scatter.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("released_scatter.png", "released_curves_wc_corrupt.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -22,7 +22,9 @@ every run's hyperparameters are the draw's in ``space.released_stream``.
   value over all 50 draws (the paper's cell), and how many draws end more than 0.05 apart;
 - ``released_pairs.csv``: every shared draw, its hyperparameters and both final rewards;
 - ``released_scatter.png``: ours against the released final reward, draw by draw, a panel per
-  task.
+  task;
+- ``released_curves_<task>.png``: Fig. 5 routine by routine, ours against the released runs of
+  the same draws and against all 50 (the paper's curve).
 """
 
 from __future__ import annotations
@@ -231,11 +233,77 @@ def plot_scatter(pairs: list[dict[str, Any]], path: str | Path) -> Path:
     return Path(path)
 
 
+def _released_curve(runs: Iterable[ReleasedRun], m: int) -> tuple[list[int], list[float]]:
+    """Expected max of m at every checkpoint all of ``runs`` evaluated at."""
+    runs = list(runs)
+    steps = sorted(set.intersection(*(set(run.steps) for run in runs)))
+    return steps, [expected_max([run.rewards[run.steps.index(step)] for run in runs], m) for step in steps]
+
+
+def plot_curves(groups: Sequence[Group], released: dict[tuple[str, str], dict[int, ReleasedRun]], dest: Path,
+                m: int = 10, reps: int = 500, seed: int = 0) -> list[Path]:
+    """Fig. 5 routine by routine: ours against the released search, one figure per task.
+
+    A panel per routine with at least m shared draws: our expected max of m at each evaluation
+    step over the shared draws (with the 25th-75th percentile bootstrap band), the released runs'
+    over the same draws (dashed) and over all their draws (dotted: the paper's own Fig. 5 curve).
+    """
+    from coopnav_advisor.experiments.report import _color
+    from coopnav_advisor.experiments.stats import bootstrap_expected_max
+
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    written = []
+    for task in dict.fromkeys(g.task for g in groups):
+        panels = []
+        for group in (g for g in groups if g.task == task):
+            runs = released.get((task, group.routine), {})
+            shared = {tid: draw for tid, draw in group.draws.items() if draw != "" and draw in runs}
+            if len(shared) >= m:
+                panels.append((group, runs, shared))
+        if not panels:
+            continue
+        cols = min(len(panels), 5)
+        rows = math.ceil(len(panels) / cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.7 * rows + 0.6), squeeze=False, sharey=True)
+        for ax in axes.flat[len(panels):]:
+            ax.set_visible(False)
+        for ax, (group, runs, shared) in zip(axes.flat, panels):
+            steps = sorted(set.intersection(*({s for s, _ in group.curves[tid]} for tid in shared)))
+            table = np.array([[dict(group.curves[tid])[step] for step in steps] for tid in shared])
+            bands = [bootstrap_expected_max(table[:, j], m, reps, seed + j) for j in range(len(steps))]
+            color = _color(group.routine)
+            ax.plot(steps, [expected_max(table[:, j], m) for j in range(len(steps))], color=color, lw=1.8,
+                    label=f"ours ({len(shared)} draws)")
+            ax.fill_between(steps, [b.low for b in bands], [b.high for b in bands], color=color, alpha=0.2, lw=0)
+            ax.plot(*_released_curve((runs[d] for d in shared.values()), m), color="black", lw=1.2, ls="--",
+                    label="released, same draws")
+            ax.plot(*_released_curve(runs.values(), m), color="0.5", lw=1.2, ls=":",
+                    label=f"released, all {len(runs)}")
+            ax.set_title(ROUTINE_LABELS.get(group.routine, group.routine), fontsize=9)
+            ax.tick_params(labelsize=7)
+            ax.xaxis.get_offset_text().set_fontsize(7)
+            ax.grid(alpha=0.3)
+        axes.flat[0].legend(fontsize=6, loc="best")
+        fig.suptitle(f"{TASK_TITLES.get(task, task)}: expected max of {m} draws against training steps, "
+                     "ours and the released search's", fontsize=10)
+        fig.tight_layout()
+        path = dest / f"released_curves_{task}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
 def write_comparison(groups: Sequence[Group], released_csv: str | Path, dest: str | Path, m: int = 10,
                      reps: int = 5000, seed: int = 0) -> list[Path]:
     """Write the comparison files (module docstring) into ``dest``; return their paths."""
     dest = Path(dest)
-    summary, pairs = compare(groups, load_released_draws(released_csv), m, reps, seed)
+    released = load_released_draws(released_csv)
+    summary, pairs = compare(groups, released, m, reps, seed)
     if not pairs:
         raise ValueError(f"no draw of the sweep is in {released_csv} (a sweep with sampler = \"released\"?)")
     (dest / "released_comparison.md").write_text("# Draw by draw against the released search\n\n"
@@ -247,4 +315,5 @@ def write_comparison(groups: Sequence[Group], released_csv: str | Path, dest: st
             writer.writeheader()
             writer.writerows(rows)
         written.append(dest / name)
-    return written + [plot_scatter(pairs, dest / "released_scatter.png")]
+    return written + [plot_scatter(pairs, dest / "released_scatter.png"), *plot_curves(groups, released, dest, m,
+                                                                                      seed=seed)]
