@@ -127,6 +127,13 @@ def test_table_plots_and_aggregates_of_a_synthetic_sweep(tmp_path):
         assert f"| {np.mean(per_task):.3f} |" in line
     for name in ("expected_max_vs_steps.png", "expected_max_vs_budget.png"):
         assert (out / name).read_bytes()[:8] == PNG
+    # rliable resamples from NumPy's global generator: the report seeds it, so the same seed
+    # gives the same intervals, and leaves the caller's global stream where it was
+    np.random.seed(7)
+    expected_next = np.random.rand()
+    np.random.seed(7)
+    report(out, m=10, reps=200, seed=1)
+    assert (out / "aggregates.md").read_text() == aggregates and np.random.rand() == expected_next
 
 
 def test_report_errors(tmp_path):

@@ -38,6 +38,7 @@ search's draws is also set beside that search's own results, draw by draw (``rel
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import warnings
@@ -251,6 +252,19 @@ def plot_expected_max_vs_budget(groups: list[Group], path: Path, reps: int = 500
     return path
 
 
+@contextlib.contextmanager
+def _global_numpy_seed(seed: int):
+    """Seed NumPy's global generator for the block, then restore it: rliable's stratified
+    bootstrap draws its resamples from ``np.random.choice`` and ignores the ``random_state`` it is
+    given, so without this the intervals change from one report to the next."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> str:
     """IQM with 95% stratified-bootstrap intervals, and P(ADVISOR > routine), with rliable."""
     try:
@@ -269,7 +283,7 @@ def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> 
     if not scores:
         return "No routine has finished trials on every task of the sweep yet.\n"
     iqm = lambda x: np.array([metrics.aggregate_iqm(x)])  # noqa: E731
-    with warnings.catch_warnings():  # arch (under rliable) deprecates the RandomState that rliable passes it
+    with warnings.catch_warnings(), _global_numpy_seed(seed):  # arch (under rliable) deprecates RandomState
         warnings.simplefilter("ignore", FutureWarning)
         point, interval = rly.get_interval_estimates(scores, iqm, reps=reps, random_state=np.random.RandomState(seed))
     lines = [f"Across {len(columns)} task column(s) ({', '.join(_title(c) for c in columns)}): the final validation "
@@ -282,7 +296,7 @@ def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> 
                      f"{point[routine][0]:.3f} | [{lo:.3f}, {hi:.3f}] |")
     if "advisor" in scores and len(scores) > 1:
         pairs = {f"advisor,{r}": (scores["advisor"], scores[r]) for r in scores if r != "advisor"}
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _global_numpy_seed(seed):
             warnings.simplefilter("ignore", FutureWarning)
             p_point, p_interval = rly.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps,
                                                              random_state=np.random.RandomState(seed))
