@@ -67,7 +67,7 @@ def test_reproduce_minigrid_script_forwards_to_its_spec(tmp_path):
     assert result.stdout.strip() == f"advisor-sweep run {SPECS / 'minigrid_issue6.toml'} --out o --jobs 3"
 
 
-def test_table_a5_minigrid_script_runs_the_three_sweeps_in_order_past_a_failure(tmp_path):
+def test_table_a5_minigrid_script_runs_the_sweeps_in_order_past_a_failure(tmp_path):
     fake = tmp_path / "bin"
     fake.mkdir()
     log = tmp_path / "calls"
@@ -80,9 +80,11 @@ def test_table_a5_minigrid_script_runs_the_three_sweeps_in_order_past_a_failure(
     specs = "coopnav_advisor/experiments/specs"
     assert log.read_text().splitlines() == [
         f"run {specs}/{spec}.toml --out r/{out} --jobs 2 --threads 1"
-        for spec, out in (("wc_corrupt_table_a5", "wc_corrupt"), ("lc_once_switch_table_a5", "lc_once_switch"),
-                          ("table_a5_other_minigrid", "other_minigrid"))]
-    for spec in ("wc_corrupt_table_a5", "lc_once_switch_table_a5", "table_a5_other_minigrid"):
+        for spec, out in (("wc_corrupt_table_a5", "wc_corrupt"),
+                          ("wc_corrupt_advisor_reseeded", "wc_corrupt_advisor_reseeded"),
+                          ("lc_once_switch_table_a5", "lc_once_switch"), ("table_a5_other_minigrid", "other_minigrid"))]
+    for spec in ("wc_corrupt_table_a5", "wc_corrupt_advisor_reseeded", "lc_once_switch_table_a5",
+                 "table_a5_other_minigrid"):
         assert (ROOT / specs / f"{spec}.toml").is_file()
 
 
