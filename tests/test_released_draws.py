@@ -114,3 +114,12 @@ def test_report_sets_each_draw_beside_the_released_run(tmp_path, capsys):
     assert "| ADV (`advisor`) | 11 |" in (out / "released_comparison.md").read_text()
     for name in ("released_scatter.png", "released_curves_wc_corrupt.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_released_is_refused_for_a_sweep_that_is_not_a_grid_random_search(tmp_path):
+    from coopnav_advisor.experiments.report import report
+    from coopnav_advisor.experiments.sweep import SweepError
+
+    (tmp_path / "plan.json").write_text(json.dumps({"name": "c", "trainer": "coopnav", "trials": []}))
+    with pytest.raises(SweepError, match="released compares random-search grid-task sweeps only.*coopnav sweep"):
+        report(tmp_path, released=COMMITTED)
