@@ -161,16 +161,17 @@ def compare(groups: Sequence[Group], released: dict[tuple[str, str], dict[int, R
         runs = released.get((group.task, group.routine))
         if not runs:
             continue
-        shared = sorted((draw, tid) for tid, draw in group.draws.items() if draw != "" and draw in runs)
-        ours = np.array([group.curves[tid][-1][1] for _, tid in shared])
-        theirs = np.array([runs[draw].final for draw, _ in shared])
-        for (draw, _), a, b in zip(shared, ours, theirs):
+        shared = _shared(group, runs)
+        draws = sorted(shared.draws.values())  # final_rewards' order
+        ours = shared.final_rewards()
+        theirs = np.array([runs[draw].final for draw in draws])
+        for draw, a, b in zip(draws, ours, theirs):
             pairs.append({"task": group.task, "routine": group.routine, "draw": draw, **{
                 k: runs[draw].params.get(k, "") for k in ("lr", "alpha", "stage_split")}, "ours": a, "released": b})
-        row = {"task": group.task, "routine": group.routine, "n": len(shared), "ours": "", "released": "",
+        row = {"task": group.task, "routine": group.routine, "n": shared.n, "ours": "", "released": "",
                "difference": "", "ci_low": "", "ci_high": "", "released_all": "", "ours_higher": "",
                "released_higher": ""}
-        if len(shared) >= m:
+        if shared.n >= m:
             interval = bootstrap_expected_max_difference(ours, theirs, m, reps, seed)
             row.update(ours=expected_max(ours, m), released=expected_max(theirs, m),
                        difference=expected_max(ours, m) - expected_max(theirs, m), ci_low=interval.low,
@@ -180,6 +181,11 @@ def compare(groups: Sequence[Group], released: dict[tuple[str, str], dict[int, R
         row.update(ours_higher=int(np.sum(ours > theirs + APART)), released_higher=int(np.sum(theirs > ours + APART)))
         summary.append(row)
     return summary, pairs
+
+
+def _shared(group: Group, runs: dict[int, ReleasedRun]) -> Group:
+    """``group`` with only the draws the released search has a run of."""
+    return group.subset([tid for tid, draw in group.draws.items() if draw != "" and draw in runs])
 
 
 def _markdown(summary: list[dict[str, Any]], m: int, reps: int) -> str:
@@ -249,7 +255,6 @@ def plot_curves(groups: Sequence[Group], released: dict[tuple[str, str], dict[in
     over the same draws (dashed) and over all their draws (dotted: the paper's own Fig. 5 curve).
     """
     from coopnav_advisor.experiments.report import _color
-    from coopnav_advisor.experiments.stats import bootstrap_expected_max
 
     import matplotlib
 
@@ -261,9 +266,9 @@ def plot_curves(groups: Sequence[Group], released: dict[tuple[str, str], dict[in
         panels = []
         for group in (g for g in groups if g.task == task):
             runs = released.get((task, group.routine), {})
-            shared = {tid: draw for tid, draw in group.draws.items() if draw != "" and draw in runs}
-            if len(shared) >= m:
-                panels.append((group, runs, shared))
+            shared = _shared(group, runs)
+            if shared.n >= m:
+                panels.append((shared, runs))
         if not panels:
             continue
         cols = min(len(panels), 5)
@@ -271,19 +276,16 @@ def plot_curves(groups: Sequence[Group], released: dict[tuple[str, str], dict[in
         fig, axes = plt.subplots(rows, cols, figsize=(3.3 * cols, 2.7 * rows + 0.6), squeeze=False, sharey=True)
         for ax in axes.flat[len(panels):]:
             ax.set_visible(False)
-        for ax, (group, runs, shared) in zip(axes.flat, panels):
-            steps = sorted(set.intersection(*({s for s, _ in group.curves[tid]} for tid in shared)))
-            table = np.array([[dict(group.curves[tid])[step] for step in steps] for tid in shared])
-            bands = [bootstrap_expected_max(table[:, j], m, reps, seed + j) for j in range(len(steps))]
-            color = _color(group.routine)
-            ax.plot(steps, [expected_max(table[:, j], m) for j in range(len(steps))], color=color, lw=1.8,
-                    label=f"ours ({len(shared)} draws)")
+        for ax, (shared, runs) in zip(axes.flat, panels):
+            steps, values, bands = shared.expected_max_at_steps(m, reps, seed)
+            color = _color(shared.routine)
+            ax.plot(steps, values, color=color, lw=1.8, label=f"ours ({shared.n} draws)")
             ax.fill_between(steps, [b.low for b in bands], [b.high for b in bands], color=color, alpha=0.2, lw=0)
-            ax.plot(*_released_curve((runs[d] for d in shared.values()), m), color="black", lw=1.2, ls="--",
+            ax.plot(*_released_curve((runs[d] for d in shared.draws.values()), m), color="black", lw=1.2, ls="--",
                     label="released, same draws")
             ax.plot(*_released_curve(runs.values(), m), color="0.5", lw=1.2, ls=":",
                     label=f"released, all {len(runs)}")
-            ax.set_title(ROUTINE_LABELS.get(group.routine, group.routine), fontsize=9)
+            ax.set_title(ROUTINE_LABELS.get(shared.routine, shared.routine), fontsize=9)
             ax.tick_params(labelsize=7)
             ax.xaxis.get_offset_text().set_fontsize(7)
             ax.grid(alpha=0.3)

@@ -82,6 +82,19 @@ class Group:
         table = np.array([[dict(self.curves[t])[s] for s in shared] for t in self._order()])
         return np.array(shared), table
 
+    def expected_max_at_steps(self, m: int, reps: int = 500, seed: int = 0):
+        """Fig. 5's curve: the steps, the expected max of m draws at each, and its bootstrap band
+        there (``reps`` resamples, seed ``seed`` + the step's index)."""
+        steps, table = self.rewards_at_steps()
+        values = [expected_max(table[:, j], m) for j in range(len(steps))]
+        bands = [bootstrap_expected_max(table[:, j], m, reps=reps, seed=seed + j) for j in range(len(steps))]
+        return steps, values, bands
+
+    def subset(self, trial_ids) -> "Group":
+        """The same group holding only the trials ``trial_ids``."""
+        return Group(self.column, self.task, self.routine, {t: self.curves[t] for t in trial_ids},
+                     {t: self.draws[t] for t in trial_ids})
+
 
 def _routine_order(routine: str) -> tuple[int, str]:
     return (TABLE_A5_ORDER.index(routine) if routine in TABLE_A5_ORDER else len(TABLE_A5_ORDER), routine)
@@ -208,9 +221,7 @@ def plot_expected_max_vs_steps(groups: list[Group], path: Path, m: int = 10, rep
     plt, fig, axes = _panels(len(columns))
     for ax, column in zip(axes, columns):
         for group in (g for g in groups if g.column == column and g.n >= m):
-            steps, table = group.rewards_at_steps()
-            values = [expected_max(table[:, j], m) for j in range(len(steps))]
-            bands = [bootstrap_expected_max(table[:, j], m, reps=reps, seed=seed + j) for j in range(len(steps))]
+            steps, values, bands = group.expected_max_at_steps(m, reps, seed)
             color = _color(group.routine)
             ax.plot(steps, values, color=color, lw=1.8, label=f"{ROUTINE_LABELS.get(group.routine, group.routine)}"
                     f" (n={group.n})")
