@@ -62,6 +62,52 @@ def test_rerun_runs_nothing_and_extending_draws_keeps_the_old_trials(local_sweep
     assert set(events_by_kind(copy, "finish").values()) == {1} and len(events_by_kind(copy, "finish")) == 6
 
 
+def _as_drawn_elsewhere(record, nudge):
+    """``record`` as another machine would have written it: lr moved by ``nudge`` (relative), and
+    so a different trial id."""
+    from coopnav_advisor.experiments.spec import Trial
+
+    params = {**record["params"], "lr": record["params"]["lr"] * (1 + nudge)}
+    trial = Trial(record["task"], record["routine"], record["draw"], params, tuple(record["varied"]))
+    return {**record, "params": params, "trial_id": trial.trial_id}
+
+
+def test_a_sweep_moved_to_a_machine_that_draws_the_last_bit_differently_keeps_its_trials(local_sweep, tmp_path):
+    import shutil
+
+    spec_path, out, _ = local_sweep
+    moved = tmp_path / "moved"
+    shutil.copytree(out, moved, ignore=shutil.ignore_patterns("runs"))  # a new machine has no run dirs
+    planned = {t.trial_id for t in load_spec(spec_path).trials()}
+    lines = [_as_drawn_elsewhere(json.loads(line), 2e-16) for line in (moved / "records.jsonl").read_text().splitlines()]
+    assert not {r["trial_id"] for r in lines} & planned
+    (moved / "records.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    messages = []
+    result = run_sweep(spec_path, moved, InProcess(), threads=1, echo=messages.append)
+    assert result.complete and result.ran == 0
+    assert any("4 finished trials kept" in m for m in messages)
+    rewritten = [json.loads(line) for line in (moved / "records.jsonl").read_text().splitlines()]
+    assert {r["trial_id"] for r in rewritten} == planned
+    assert {r["adopted_from"] for r in rewritten} == {r["trial_id"] for r in lines}
+    assert (moved / "trials.csv").read_text() == (out / "trials.csv").read_text()
+
+
+def test_records_with_a_really_different_draw_are_not_adopted(local_sweep):
+    from coopnav_advisor.experiments.sweep import adopt_records
+
+    spec_path, out, _ = local_sweep
+    trials = load_spec(spec_path).trials()
+    for nudge, kept in [(1e-6, 0), (-3e-16, 4)]:
+        records = {r["trial_id"]: r for r in map(lambda r: _as_drawn_elsewhere(r, nudge), load_records(out).values())}
+        assert len(adopt_records(trials, records)) == kept
+    # Two records of one planned trial: the first takes it, as the first record of an id wins.
+    record = next(iter(load_records(out).values()))
+    twins = [_as_drawn_elsewhere(record, 2e-16), _as_drawn_elsewhere(record, 4e-16)]
+    assert len({t["trial_id"] for t in twins}) == 2
+    adopted = adopt_records(trials, {t["trial_id"]: t for t in twins})
+    assert list(adopted) == [twins[0]["trial_id"]]
+
+
 def test_status_of_a_finished_sweep_and_the_cli(local_sweep, capsys):
     _, out, _ = local_sweep
     assert {s.state for s in sweep_status(out)} == {"done"}

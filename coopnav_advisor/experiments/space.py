@@ -34,6 +34,13 @@ __all__ = ["LogUniform", "Uniform", "Choice", "IntUniform", "Distribution", "PAP
            "parse_distribution", "draw_stream", "released_stream", "trial_seed", "searched_for"]
 
 
+def _exp(x: np.ndarray) -> list[float]:
+    # math.exp, not np.exp: NumPy picks its exp by the CPU's instruction set and the two can differ
+    # in the last bit (5 of the 50 released lr draws did, between two machines of this kind), which
+    # changes a trial's id from one machine to the next.
+    return [math.exp(v) for v in x.tolist()]
+
+
 @dataclass(frozen=True)
 class LogUniform:
     """Uniform in log space on [low, high)."""
@@ -42,7 +49,7 @@ class LogUniform:
     high: float
 
     def sample(self, rng: np.random.Generator, size: int) -> list[float]:
-        return np.exp(rng.uniform(math.log(self.low), math.log(self.high), size)).tolist()
+        return _exp(rng.uniform(math.log(self.low), math.log(self.high), size))
 
 
 @dataclass(frozen=True)
@@ -140,7 +147,7 @@ def released_stream(name: str, draws: int) -> list[Any]:
     """The first ``draws`` values of ``name`` as the released search script drew them."""
     if name == "lr":
         u = np.random.RandomState(1).rand(draws)
-        return np.exp(u * (math.log(0.5) - math.log(1e-4)) + math.log(1e-4)).tolist()
+        return _exp(u * (math.log(0.5) - math.log(1e-4)) + math.log(1e-4))
     if name == "stage_split":
         return (np.random.RandomState(2).rand(draws) * 0.8 + 0.1).tolist()
     if name == "alpha":

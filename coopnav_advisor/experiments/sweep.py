@@ -38,6 +38,7 @@ from coopnav_advisor.experiments.spec import SpecError, Trial, load_spec
 from coopnav_advisor.experiments.tasks import trainer_for
 
 __all__ = ["run_sweep", "check_spec", "sweep_status", "format_status", "watch_status", "driver_pid", "load_records",
+           "adopt_records",
            "load_plan", "trials_table", "write_trials_csv", "SweepRun", "TrialState", "SweepError", "SpecError",
            "TRIALS_CSV", "RECORDS", "PLAN"]
 
@@ -85,6 +86,55 @@ def load_records(out: str | Path, repair: bool = False) -> dict[str, dict[str, A
     for record in _read_jsonl(Path(out) / RECORDS, repair=repair):
         records.setdefault(record["trial_id"], record)
     return records
+
+
+def _same_params(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Equal, except that two floats may differ in their last few bits."""
+    if a.keys() != b.keys():
+        return False
+    for key, x in a.items():
+        y = b[key]
+        if isinstance(x, float) and isinstance(y, float):
+            if not math.isclose(x, y, rel_tol=1e-12):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+def adopt_records(trials: list[Trial], records: dict[str, dict[str, Any]]) -> dict[str, str]:
+    """Give records whose id no planned trial has the id of the one planned trial they ran.
+
+    A drawn hyperparameter can come out one bit apart on another machine (a different libm or
+    NumPy exp), and the trial id is a hash of it, so a sweep moved between machines would train its
+    finished trials again. A record is adopted when exactly one planned trial without a record has
+    its task, routine and draw, and its params up to such bits. ``records`` is re-keyed in place;
+    the returned map is old id -> planned id.
+    """
+    planned = {t.trial_id for t in trials}
+    candidates: dict[tuple[str, str, Any], list[Trial]] = {}
+    for trial in trials:
+        if trial.trial_id not in records:
+            candidates.setdefault((trial.task, trial.routine, trial.draw), []).append(trial)
+    adopted: dict[str, str] = {}
+    for old_id in [i for i in records if i not in planned]:
+        record = records[old_id]
+        key = (record.get("task"), record.get("routine"), record.get("draw"))
+        matches = [t for t in candidates.get(key, []) if _same_params(dict(t.params), record.get("params", {}))]
+        if len(matches) == 1 and matches[0].trial_id not in records:
+            new_id = matches[0].trial_id
+            records[new_id] = {**records.pop(old_id), "trial_id": new_id, "adopted_from": old_id}
+            adopted[old_id] = new_id
+    return adopted
+
+
+def _rewrite_record_ids(out: Path, adopted: dict[str, str]) -> None:
+    lines = []
+    for record in _read_jsonl(out / RECORDS):
+        if record["trial_id"] in adopted:
+            record = {**record, "trial_id": adopted[record["trial_id"]], "adopted_from": record["trial_id"]}
+        lines.append(json.dumps(record, sort_keys=True) + "\n")
+    atomic_write_bytes(out / RECORDS, "".join(lines).encode())
 
 
 def load_plan(out: str | Path) -> dict[str, Any]:
@@ -220,6 +270,11 @@ def run_sweep(spec_path: str | Path, out: str | Path, executor: Any = None, thre
         atomic_write_json(out / PLAN, {"name": spec.name, "description": spec.description, "trainer": spec.trainer.name,
                                        "runs": "runs", "grid": grid_axes, "trials": [t.to_json() for t in trials]})
         records = load_records(out, repair=True)
+        adopted = adopt_records(trials, records)
+        if adopted:
+            _rewrite_record_ids(out, adopted)
+            echo(f"note: {len(adopted)} finished trial{'s' * (len(adopted) > 1)} kept whose hyperparameters "
+                 "differ from this plan's only in the last bits (drawn on another machine)")
         _read_jsonl(out / FAILURES, repair=True)
         todo = [t for t in trials if t.trial_id not in records]
         result = SweepRun(total=len(trials), done=len(trials) - len(todo))
