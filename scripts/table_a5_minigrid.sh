@@ -8,7 +8,9 @@
 #     RUNS=../runs/sweeps JOBS=2 scripts/table_a5_minigrid.sh      (from the checkout)
 #
 # A sweep that ends with failed trials is reported here and the next one still starts; run the
-# same command again to retry them.
+# same command again to retry them. On a machine that has no $RUNS/<sweep> yet, the sweep starts
+# from the snapshot committed in results/table_a5/<sweep>/ (its spec, plan and records), so only
+# the trials that snapshot lacks are trained.
 set -uo pipefail
 RUNS=${RUNS:-../runs/sweeps}
 JOBS=${JOBS:-2}
@@ -17,6 +19,12 @@ for sweep in wc_corrupt_table_a5:wc_corrupt wc_corrupt_advisor_reseeded:wc_corru
              lc_once_switch_table_a5:lc_once_switch table_a5_other_minigrid:other_minigrid; do
     spec=${sweep%%:*}
     out=${sweep##*:}
+    snapshot=results/table_a5/$out
+    if [[ ! -e "$RUNS/$out/records.jsonl" && -f "$snapshot/records.jsonl" ]]; then
+        mkdir -p "$RUNS/$out"
+        cp "$snapshot/spec.toml" "$snapshot/plan.json" "$snapshot/records.jsonl" "$RUNS/$out/"
+        echo "table_a5_minigrid.sh: $out starts from the snapshot in $snapshot" >&2
+    fi
     advisor-sweep run "$SPECS/$spec.toml" --out "$RUNS/$out" --jobs "$JOBS" --threads 1 \
         || echo "table_a5_minigrid.sh: $spec ended with status $?; going on with the next sweep" >&2
 done

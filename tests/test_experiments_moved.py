@@ -71,21 +71,31 @@ def test_table_a5_minigrid_script_runs_the_sweeps_in_order_past_a_failure(tmp_pa
     fake = tmp_path / "bin"
     fake.mkdir()
     log = tmp_path / "calls"
+    runs = tmp_path / "r"
     # the fake sweep fails the first time, as a sweep with failed trials does
     (fake / "advisor-sweep").write_text(f'#!/bin/sh\necho "$*" >> {log}\n[ "$(wc -l < {log})" -gt 1 ]\n')
     (fake / "advisor-sweep").chmod(0o755)
-    env = {**os.environ, "PATH": f"{fake}:{os.environ['PATH']}", "RUNS": "r", "JOBS": "2"}
+    env = {**os.environ, "PATH": f"{fake}:{os.environ['PATH']}", "RUNS": str(runs), "JOBS": "2"}
     result = subprocess.run(["bash", "scripts/table_a5_minigrid.sh"], capture_output=True, text=True, cwd=ROOT, env=env)
     assert result.returncode == 0 and "wc_corrupt_table_a5 ended with status 1" in result.stderr
     specs = "coopnav_advisor/experiments/specs"
+    sweeps = (("wc_corrupt_table_a5", "wc_corrupt"), ("wc_corrupt_advisor_reseeded", "wc_corrupt_advisor_reseeded"),
+              ("lc_once_switch_table_a5", "lc_once_switch"), ("table_a5_other_minigrid", "other_minigrid"))
     assert log.read_text().splitlines() == [
-        f"run {specs}/{spec}.toml --out r/{out} --jobs 2 --threads 1"
-        for spec, out in (("wc_corrupt_table_a5", "wc_corrupt"),
-                          ("wc_corrupt_advisor_reseeded", "wc_corrupt_advisor_reseeded"),
-                          ("lc_once_switch_table_a5", "lc_once_switch"), ("table_a5_other_minigrid", "other_minigrid"))]
-    for spec in ("wc_corrupt_table_a5", "wc_corrupt_advisor_reseeded", "lc_once_switch_table_a5",
-                 "table_a5_other_minigrid"):
+        f"run {specs}/{spec}.toml --out {runs}/{out} --jobs 2 --threads 1" for spec, out in sweeps]
+    for spec, out in sweeps:
         assert (ROOT / specs / f"{spec}.toml").is_file()
+        # A new machine starts each sweep from its committed snapshot, where there is one.
+        snapshot = ROOT / "results" / "table_a5" / out
+        if (snapshot / "records.jsonl").is_file():
+            assert (runs / out / "records.jsonl").read_bytes() == (snapshot / "records.jsonl").read_bytes()
+            assert f"{out} starts from the snapshot" in result.stderr
+        else:
+            assert not (runs / out).exists()
+    # A runs directory of its own is never overwritten by the snapshot.
+    (runs / "wc_corrupt" / "records.jsonl").write_text("")
+    subprocess.run(["bash", "scripts/table_a5_minigrid.sh"], capture_output=True, text=True, cwd=ROOT, env=env)
+    assert (runs / "wc_corrupt" / "records.jsonl").read_text() == ""
 
 
 def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
