@@ -6,15 +6,16 @@ Prints, in one process and one torch thread:
   1. MiniGrid's CrossingEnv (the anchor) stepped with random actions, one env, its own resets;
   2. ``BatchedCrossing`` (20 envs in one loop) with random actions, with and without the expert's
      action every step (the expert's BFS table is built once per episode), the released expert
-     compiled and in Python (``grid.released_expert``); and following the expert's actions (short
+     compiled and in Python (``grid.released_expert``), the views compiled and in numpy
+     (``grid/crossing_views.cpp``); and following the expert's actions (short
      episodes, a new layout each, as late in training);
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
      end-to-end environment steps per second and the implied time per 1M steps; as it runs, with
-     the expert in Python, acting by the 147 rows of the folded input table instead of the 49
+     the expert in Python, with the views in numpy, acting by the 147 rows of the folded input table instead of the 49
      of its per-content table, and acting through the dense input product (each as before those
      were written); with ``--method gail`` also with the
      discriminator's input layer as the dense product (before ``minigrid_model.cell_gate_inputs``);
-  4. one evaluation of 200 episodes of an untrained policy, each way.
+  4. one evaluation of 200 episodes of an untrained policy, each way (views included).
 Each row gives steps per second of wall time and of this process's CPU time (one thread; the
 CPU figure is what a dedicated core would give, and barely moves with the machine's load).
 """
@@ -79,6 +80,14 @@ def _python_expert():
     from coopnav_advisor.grid import released_expert
 
     return mock.patch.object(released_expert, "released_expert", released_expert.ReleasedExpert)
+
+
+def _numpy_views():
+    """A context in which the crossing envs compute their views in numpy, as before
+    ``grid/crossing_views.cpp`` (the other compiled code stays on)."""
+    from unittest import mock
+
+    return mock.patch.object(BatchedCrossing, "_views", BatchedCrossing._views_numpy)
 
 
 def _dense_discriminator():
@@ -174,6 +183,9 @@ def main() -> None:
     with _python_expert():
         rows.append(("BatchedCrossing, 20 envs, random actions + expert in Python",
                      batched_speed(args.task, args.env_steps, expert=True)))
+    with _numpy_views():
+        rows.append(("BatchedCrossing, 20 envs, random actions + expert, views in numpy",
+                     batched_speed(args.task, args.env_steps, expert=True)))
     rows.append(("BatchedCrossing, 20 envs, following the expert", batched_speed(args.task, args.env_steps, True, follow=True)))
     with _python_expert():
         rows.append(("BatchedCrossing, 20 envs, following the expert in Python",
@@ -182,6 +194,8 @@ def main() -> None:
                  train_speed(args.task, args.train_steps, args.method)))
     with _python_expert():
         rows.append((f"train() {args.method}, the expert in Python", train_speed(args.task, args.train_steps, args.method)))
+    with _numpy_views():
+        rows.append((f"train() {args.method}, the views in numpy", train_speed(args.task, args.train_steps, args.method)))
     with _folded_rows_acting():
         rows.append((f"train() {args.method}, acting by the 147 rows of folded_table",
                      train_speed(args.task, args.train_steps, args.method)))
@@ -193,6 +207,8 @@ def main() -> None:
             rows.append(("train() gail, the discriminator's input by the dense product",
                          train_speed(args.task, args.train_steps, args.method)))
     rows.append(("evaluate(), 200 episodes, untrained policy (episode steps)", evaluation_speed(args.task)))
+    with _numpy_views():
+        rows.append(("evaluate(), the same, the views in numpy", evaluation_speed(args.task)))
     with _folded_rows_acting():
         rows.append(("evaluate(), the same, acting by the 147 rows of folded_table", evaluation_speed(args.task)))
     with _dense_acting():

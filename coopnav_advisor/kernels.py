@@ -1,12 +1,14 @@
 """This project's compiled code: C++ extensions built on first use, each with a Python reference.
 
-Three hot spots are written twice, in Python (the reference, and the fallback) and in C++:
+Four hot spots are written twice, in Python (the reference, and the fallback) and in C++:
 
 - ``"recurrence"`` (``ppo/recurrence_kernels.cpp``): the masked LSTM and GRU loops of
   ``coopnav_advisor.ppo.recurrence``, one matrix product and one or two fused, vectorised passes
   per step (``coopnav_advisor.ppo.kernels`` says more);
 - ``"released_expert"`` (``grid/released_expert.cpp``): the released crossing expert's graph and
   search of ``coopnav_advisor.grid.released_expert``, which the crossing tasks query at every step.
+- ``"crossing_views"`` (``grid/crossing_views.cpp``): the crossing tasks' egocentric views with
+  MiniGrid's occlusion (``BatchedCrossing._views``), computed at every step.
 - ``"networks"`` (``networks_kernels.cpp``): the forward and backward passes of the CoopNav actor
   and PIC critic (``coopnav_advisor.actors``, ``coopnav_advisor.critics.compiled``), their
   matrix products with one fused pass between each two of them.
@@ -64,6 +66,7 @@ EXTENSIONS = {
                             True, "recurrence loops"),
     "released_expert": Extension(_HERE / "grid" / "released_expert.cpp", ("-O3",), False,
                                  "released crossing expert"),
+    "crossing_views": Extension(_HERE / "grid" / "crossing_views.cpp", ("-O3",), False, "crossing views"),
     "networks": Extension(_HERE / "networks_kernels.cpp",
                           ("-O3", "-mavx2", "-mfma", "-DCPU_CAPABILITY_AVX2", "-DCPU_CAPABILITY=AVX2"), True,
                           "CoopNav networks"),

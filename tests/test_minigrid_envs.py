@@ -137,7 +137,10 @@ def test_every_env_of_a_batch_moves_as_minigrid_moves_its_agent(task):
 
 
 def test_views_match_minigrid_in_every_direction_and_position():
-    """Every free cell and direction of a few wall layouts: the numpy view equals MiniGrid's."""
+    """Every free cell and direction of a few wall layouts: the compiled and the numpy view equal MiniGrid's."""
+    from coopnav_advisor import kernels
+
+    assert kernels.compiled("crossing_views") is not None  # the suite checks the code the runs use
     env = BatchedCrossing(1, obstacle="wall", size=15, num_crossings=7, seed=5)
     for _ in range(3):
         env.reset()
@@ -146,7 +149,34 @@ def test_views_match_minigrid_in_every_direction_and_position():
             for d in range(4):
                 env.agent_pos[0], env.agent_dir[0] = (x, y), d
                 mg = env.minigrid_env(0)
-                np.testing.assert_array_equal(env._views(np.array([0]))[0], type(mg).gen_obs(mg)["image"])
+                expected = type(mg).gen_obs(mg)["image"]
+                np.testing.assert_array_equal(env._views(np.array([0]))[0], expected)
+                np.testing.assert_array_equal(env._views_numpy(np.array([0]))[0], expected)
+
+
+@pytest.mark.parametrize("task", sorted(CROSSING_TASKS))
+def test_compiled_views_are_the_numpy_views_along_random_episodes(task):
+    env = make_batched(task, 12, seed=3)
+    env.reset()
+    rng = np.random.default_rng(4)
+    for _ in range(150):
+        idx = np.flatnonzero(rng.random(env.num_envs) < 0.6)  # any subset of envs, as the env asks
+        compiled, reference = env._views(idx), env._views_numpy(idx)
+        assert compiled.dtype == reference.dtype == np.int64
+        np.testing.assert_array_equal(compiled, reference)
+        _, _, term, trunc, _ = env.step(rng.integers(0, 3, size=env.num_envs))
+        env.reset_done(term | trunc)
+
+
+def test_compiled_views_refuse_a_window_outside_the_grid():
+    from coopnav_advisor import kernels
+
+    env = make_batched("wc", 1, seed=0)
+    env.reset()
+    env.agent_pos[0] = (env.size + 5, 0)
+    with pytest.raises(IndexError, match="leaves the padded grid"):
+        env._views(np.array([0]))
+    assert kernels.compiled("crossing_views") is not None
 
 
 def _lit(env: BatchedCrossing, i: int = 0) -> np.ndarray:

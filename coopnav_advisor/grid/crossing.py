@@ -224,12 +224,15 @@ def _no_obs() -> dict:
 # MiniGrid's gen_obs (slice, rotate, occlusion, encode) is Python over cell objects and costs most
 # of a step. A crossing layout never changes during an episode, so the views are read from each
 # episode's encoded grid with array indexing; tests/test_minigrid_envs.py checks them against
-# MiniGrid's own observations step for step on every task size.
+# MiniGrid's own observations step for step on every task size. grid/crossing_views.cpp computes
+# the same views compiled (what the envs use where it builds); this numpy code is its reference.
 _PAD = VIEW - 1  # cells outside the grid read as walls, as in MiniGrid's Grid.slice
 _WALL_CODE = (_WALL, 5, 0)  # (type, grey, state)
 _EMPTY_CODE = (1, 0, 0)
 #: Top-left corner of the view relative to the agent, per direction (MiniGrid's get_view_exts).
 _VIEW_CORNER = np.array([(0, -(VIEW // 2)), (-(VIEW // 2), 0), (-(VIEW - 1), -(VIEW // 2)), (-(VIEW // 2), -(VIEW - 1))])
+_PADDED_VIEW_CORNER = _VIEW_CORNER + _PAD
+_EMPTY_CODE_ARRAY = np.array(_EMPTY_CODE, dtype=np.int64)
 #: Per direction d, the window cell shown at each view cell after MiniGrid's d + 1 left rotations.
 _ROTATION = np.stack([np.rot90(np.arange(VIEW * VIEW).reshape(VIEW, VIEW), -(d + 1)).ravel() for d in range(4)])
 
@@ -443,6 +446,16 @@ class BatchedCrossing:
 
     def _views(self, idx: np.ndarray) -> np.ndarray:
         """MiniGrid's egocentric observation image of envs ``idx``, (k, 7, 7, 3) int64."""
+        from coopnav_advisor import kernels
+
+        module = kernels.compiled("crossing_views")
+        if module is None:
+            return self._views_numpy(idx)
+        return module.views(self._grids, idx, self.agent_pos[idx], self.agent_dir[idx], _PADDED_VIEW_CORNER,
+                            _ROTATION, _WALL, _EMPTY_CODE_ARRAY)
+
+    def _views_numpy(self, idx: np.ndarray) -> np.ndarray:
+        """``_views`` in numpy: the reference the compiled views match, and their fallback."""
         k = len(idx)
         pos, direction = self.agent_pos[idx], self.agent_dir[idx]
         corner = pos + _VIEW_CORNER[direction] + _PAD
