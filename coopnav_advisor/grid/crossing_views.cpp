@@ -76,6 +76,7 @@ Int64Array views(Int64Array grids, Int64Array envs, Int64Array pos, Int64Array d
     bool opaque[kView][kView], visible[kView][kView];
     for (int v = 0; v < kCells; ++v) {
       const int64_t w = r(dir, v);
+      if (w < 0 || w >= kCells) throw std::out_of_range("views: a rotation entry is not a window cell");
       const int64_t gx = x0 + w / kView, gy = y0 + w % kView;
       const int vx = v / kView, vy = v % kView;
       for (int ch = 0; ch < 3; ++ch) o(i, vx, vy, ch) = g(env, gx, gy, ch);
