@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Table A.5's MiniGrid columns on one machine: the sweeps one after another, in the order they
-# are to finish (WC Corrupt, ADVISOR on WC Corrupt at other seeds, LC Once Switch, then the other
-# six tasks). Each sweep keeps its
+# are to finish (WC Corrupt, ADVISOR and PPO on WC Corrupt at other seeds, LC Once Switch, then
+# the other six tasks). Each sweep keeps its
 # finished trials and resumes a killed one, so after an interruption the same command goes on
 # where it stopped; a sweep that is complete only checks its trials and hands over to the next.
 #
@@ -16,6 +16,7 @@ RUNS=${RUNS:-../runs/sweeps}
 JOBS=${JOBS:-2}
 SPECS=coopnav_advisor/experiments/specs
 for sweep in wc_corrupt_table_a5:wc_corrupt wc_corrupt_advisor_reseeded:wc_corrupt_advisor_reseeded \
+             wc_corrupt_ppo_reseeded:wc_corrupt_ppo_reseeded \
              lc_once_switch_table_a5:lc_once_switch table_a5_other_minigrid:other_minigrid; do
     spec=${sweep%%:*}
     out=${sweep##*:}

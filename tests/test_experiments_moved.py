@@ -80,6 +80,7 @@ def test_table_a5_minigrid_script_runs_the_sweeps_in_order_past_a_failure(tmp_pa
     assert result.returncode == 0 and "wc_corrupt_table_a5 ended with status 1" in result.stderr
     specs = "coopnav_advisor/experiments/specs"
     sweeps = (("wc_corrupt_table_a5", "wc_corrupt"), ("wc_corrupt_advisor_reseeded", "wc_corrupt_advisor_reseeded"),
+              ("wc_corrupt_ppo_reseeded", "wc_corrupt_ppo_reseeded"),
               ("lc_once_switch_table_a5", "lc_once_switch"), ("table_a5_other_minigrid", "other_minigrid"))
     assert log.read_text().splitlines() == [
         f"run {specs}/{spec}.toml --out {runs}/{out} --jobs 2 --threads 1" for spec, out in sweeps]
@@ -116,10 +117,11 @@ def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
         for t in load_spec(SPECS / f"{name}.toml").trials():
             drawn = {k: v for k, v in t.params.items() if k != "seed"}
             assert drawn == {k: v for k, v in first[(t.routine, t.draw)].items() if k != "seed"}, name
-    # ADVISOR again at the same draws, every environment seed a new one
-    reseeded = load_spec(SPECS / "wc_corrupt_advisor_reseeded.toml").trials()
-    assert len(reseeded) == 25 and {t.routine for t in reseeded} == {"advisor"}
-    for t in reseeded:
-        original = first[("advisor", t.draw)]
-        assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in original.items() if k != "seed"}
-        assert t.params["seed"] != original["seed"]
+    # ADVISOR and PPO again at the same draws, every environment seed a new one
+    for routine in ("advisor", "ppo"):
+        reseeded = load_spec(SPECS / f"wc_corrupt_{routine}_reseeded.toml").trials()
+        assert len(reseeded) == 25 and {t.routine for t in reseeded} == {routine}
+        for t in reseeded:
+            original = first[(routine, t.draw)]
+            assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in original.items() if k != "seed"}
+            assert t.params["seed"] != original["seed"]
