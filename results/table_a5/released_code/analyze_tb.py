@@ -40,6 +40,7 @@ wanted = {
     "train episode success": "train-metrics/success",
     "train episode length": "train-metrics/ep_length",
     "policy entropy (= -entropy_loss)": "train-losses/advisor_loss/entropy_loss",
+    "policy entropy, PPO alone (= -ppo_loss/entropy)": "train-losses/ppo_loss/entropy",
     "ADVISOR weight mean (weight on main-policy imitation CE)": "train-losses/advisor_loss/weight",
     "fraction of non-zero ADVISOR weights": "train-losses/advisor_loss/non_zero_weight",
     "weighted main-policy imitation CE loss": "train-losses/advisor_loss/weighted_main_expert_ce_loss",
@@ -65,4 +66,6 @@ for name, tag in wanted.items():
         if "entropy" in name and "policy entropy" in name:
             v = -v
         vals.append(f"{v.mean():.4f}(n={len(v)})" if len(v) else "nan")
+        if tag == "train-metrics/success":  # with rare successes, how many logging points had one
+            vals[-1] = f"{int((v > 0).sum())} of {len(v)} > 0"
     print(name.ljust(58) + "".join(x.rjust(12) if len(x) <= 12 else " " + x for x in vals))
