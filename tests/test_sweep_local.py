@@ -13,9 +13,9 @@ import pytest
 
 from coopnav_advisor.experiments import cli
 from coopnav_advisor.experiments.executors import LocalExecutor, lock_holder, run_trial
-from coopnav_advisor.experiments.spec import load_spec
+from coopnav_advisor.experiments.spec import Trial, load_spec
 from coopnav_advisor.experiments.sweep import (
-    SweepError, _driver_lock, format_status, load_records, run_sweep, sweep_status,
+    SweepError, TrialState, _driver_lock, format_status, load_records, run_sweep, seconds_to_go, sweep_status,
 )
 from sweep_helpers import InProcess, events_by_kind, metrics_by_trial, read_trials_csv, write_spec
 
@@ -151,11 +151,25 @@ def test_status_shows_running_failed_and_to_do(tmp_path):
     assert f"running {trials[2].dir_name} [##########..........] 2,000/4,000 steps (pid {os.getpid()}" in text
     assert f"failed  {trials[1].dir_name}: ValueError: lr too large" in text
     assert "[" + "#" * 11 + "." * 19 + "]  37.5%" in text  # 1 done + half of one, of 4
+    assert "to go: about " in text and "trials at a time" not in text  # one running
     assert lock_holder(runs, trials[2].trial_id) is None
     # The next run tries the failed and unfinished trials again.
     again = run_sweep(spec, out, InProcess(), threads=1, echo=lambda s: None)
     assert again.complete and again.ran == 3
     assert {s.state for s in sweep_status(out)} == {"done"}
+
+
+def test_time_to_go_takes_each_routines_median_and_the_share_of_steps_left():
+    def state(routine, kind, seconds=0.0, step=0):
+        return TrialState(Trial("wc", routine, 0, {"lr": len(routine) + seconds + step}), kind, step, 100, seconds=seconds)
+
+    assert seconds_to_go([state("ppo", "to do")]) is None  # nothing done, nothing to go by
+    states = [state("ppo", "done", 100.0), state("ppo", "done", 120.0), state("ppo", "done", 900.0),  # median 120
+              state("bc", "done", 10.0),
+              state("ppo", "to do"), state("ppo", "running", step=25), state("bc", "failed"),
+              state("gail", "to do")]  # no gail done yet: the median of all done trials (110)
+    assert seconds_to_go(states) == pytest.approx(120 + 0.75 * 120 + 10 + 110)
+    assert seconds_to_go(states[:4]) == 0.0
 
 
 def test_one_driver_per_directory(tmp_path):

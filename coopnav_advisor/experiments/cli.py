@@ -37,7 +37,8 @@ class RunOptions:
 
 @dataclass
 class StatusOptions:
-    """Say which trials are done, running, failed or still to do, with a progress bar."""
+    """Say which trials are done, running, failed or still to do, with a progress bar and an
+    estimate of the trial time still to go."""
 
     out: str = field(metadata={"positional": True, "help": "the sweep's output directory"})
     watch: Optional[float] = None  # refresh every this many seconds while a driver runs

@@ -26,6 +26,7 @@ import io
 import json
 import math
 import os
+import statistics
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -321,6 +322,7 @@ class TrialState:
     step: int = 0  # environment steps reached (running or killed trials)
     budget: int = 0
     note: str = ""  # who runs it, or the failure
+    seconds: float = 0.0  # wall time of a done trial, from its record
 
 
 def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
@@ -358,7 +360,7 @@ def sweep_status(out: str | Path) -> list[TrialState]:
     states = []
     for trial in plan["trials"]:
         if trial.trial_id in records:
-            states.append(TrialState(trial, "done"))
+            states.append(TrialState(trial, "done", seconds=float(records[trial.trial_id].get("wall_time") or 0.0)))
             continue
         step, budget = _progress(trial, runs_root / trial.dir_name)
         holder = lock_holder(runs_root, trial.trial_id)
@@ -376,6 +378,30 @@ def _bar(fraction: float, width: int = 30) -> str:
     return "[" + "#" * filled + "." * (width - filled) + "]"
 
 
+def seconds_to_go(states: list[TrialState]) -> float | None:
+    """Trial time the unfinished trials still need, in seconds: each trial's median wall time of
+    the done trials of its routine (of all done trials where its routine has none yet), times the
+    share of its steps still to run. None while no trial is done. Routines differ several-fold in
+    cost (a failing policy's evaluation episodes run to the step cap), hence per routine."""
+    times: dict[str, list[float]] = {}
+    for t in states:
+        if t.state == "done" and t.seconds > 0:
+            times.setdefault(t.trial.routine, []).append(t.seconds)
+    if not times:
+        return None
+    overall = statistics.median(s for v in times.values() for s in v)
+    total = 0.0
+    for t in states:
+        if t.state != "done":
+            left = 1.0 - (t.step / t.budget if t.budget else 0.0)
+            total += max(0.0, left) * (statistics.median(times[t.trial.routine]) if t.trial.routine in times else overall)
+    return total
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min" if seconds >= 60 else f"{seconds:.0f} s"
+
+
 def format_status(out: str | Path, states: list[TrialState] | None = None, width: int = 30) -> str:
     """A few lines: counts, an overall progress bar, one bar per running trial, the failures."""
     states = sweep_status(out) if states is None else states
@@ -388,6 +414,12 @@ def format_status(out: str | Path, states: list[TrialState] | None = None, width
     lines = [f"{plan['name']}: {total} trials: " + ", ".join(f"{n} {s}" for s, n in counts.items()),
              f"{_bar(fraction, width)} {100 * fraction:5.1f}%  "
              + (f"driver running (pid {pid})" if pid else "no driver running")]
+    to_go = seconds_to_go(states)
+    if to_go:
+        at_once = counts["running"]
+        lines.append(f"to go: about {_duration(to_go)} of trial time"
+                     + (f", {_duration(to_go / at_once)} at {at_once} trials at a time" if at_once > 1 else "")
+                     + " (median wall time of the done trials, per routine)")
     for t in states:
         if t.state == "running":
             frac = t.step / t.budget if t.budget else 0.0
