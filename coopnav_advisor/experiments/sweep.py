@@ -124,16 +124,20 @@ def adopt_records(trials: list[Trial], records: dict[str, dict[str, Any]]) -> di
         matches = [t for t in candidates.get(key, []) if _same_params(dict(t.params), record.get("params", {}))]
         if len(matches) == 1 and matches[0].trial_id not in records:
             new_id = matches[0].trial_id
-            records[new_id] = {**records.pop(old_id), "trial_id": new_id, "adopted_from": old_id}
+            records[new_id] = _readdressed(records.pop(old_id), new_id)
             adopted[old_id] = new_id
     return adopted
+
+
+def _readdressed(record: dict[str, Any], new_id: str) -> dict[str, Any]:
+    return {**record, "trial_id": new_id, "adopted_from": record["trial_id"]}
 
 
 def _rewrite_record_ids(out: Path, adopted: dict[str, str]) -> None:
     lines = []
     for record in _read_jsonl(out / RECORDS):
         if record["trial_id"] in adopted:
-            record = {**record, "trial_id": adopted[record["trial_id"]], "adopted_from": record["trial_id"]}
+            record = _readdressed(record, adopted[record["trial_id"]])
         lines.append(json.dumps(record, sort_keys=True) + "\n")
     atomic_write_bytes(out / RECORDS, "".join(lines).encode())
 
