@@ -37,11 +37,12 @@ def status_markdown(sweep: Path, continue_with: str | None, note: str | None) ->
         if r["curve"]:
             finals[r["routine"]].append(r["curve"][-1]["reward"])
     now = datetime.datetime.now(datetime.timezone.utc)
-    lines = [f"# {plan['name']}: sweep in progress", "",
+    complete = {r["trial_id"] for r in records} >= {t["trial_id"] for t in plan["trials"]}
+    lines = [f"# {plan['name']}: {'complete' if complete else 'sweep in progress'}", "",
              f"Status on {now:%Y-%m-%d %H:%M} UTC: {len(records)} of {len(plan['trials'])} trials done."]
     if note:
         lines += ["", note]
-    if continue_with:
+    if continue_with and not complete:
         lines += ["", "Continue with (from the checkout; finished trials are kept, a killed one resumes):", "",
                   f"    {continue_with}"]
     lines += ["", "| routine | done | final reward: min / median / max |", "|---|---|---|"]
