@@ -33,6 +33,7 @@ import ast
 import csv
 import json
 import math
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterable, Sequence
@@ -290,8 +291,9 @@ def plot_curves(groups: Sequence[Group], released: dict[tuple[str, str], dict[in
             ax.xaxis.get_offset_text().set_fontsize(7)
             ax.grid(alpha=0.3)
         axes.flat[0].legend(fontsize=6, loc="best")
-        fig.suptitle(f"{TASK_TITLES.get(task, task)}: expected max of {m} draws against training steps, "
-                     "ours and the released search's", fontsize=10)
+        title = (f"{TASK_TITLES.get(task, task)}: expected max of {m} draws against training steps, "
+                 "ours and the released search's")
+        fig.suptitle(textwrap.fill(title, width=int(13 * 3.3 * cols)), fontsize=10)  # about 13 characters an inch
         fig.tight_layout()
         path = dest / f"released_curves_{task}.png"
         fig.savefig(path, dpi=110)
