@@ -15,7 +15,8 @@ from coopnav_advisor.experiments import cli
 from coopnav_advisor.experiments.executors import LocalExecutor, lock_holder, run_trial
 from coopnav_advisor.experiments.spec import Trial, load_spec
 from coopnav_advisor.experiments.sweep import (
-    SweepError, TrialState, _driver_lock, format_status, load_records, run_sweep, seconds_to_go, sweep_status,
+    SweepError, TrialState, _driver_lock, _trial_seconds, format_status, load_records, run_sweep, seconds_to_go,
+    sweep_status,
 )
 from sweep_helpers import InProcess, events_by_kind, metrics_by_trial, read_trials_csv, write_spec
 
@@ -170,6 +171,9 @@ def test_time_to_go_takes_each_routines_median_and_the_share_of_steps_left():
               state("gail", "to do")]  # no gail done yet: the median of all done trials (110)
     assert seconds_to_go(states) == pytest.approx(120 + 0.75 * 120 + 10 + 110)
     assert seconds_to_go(states[:4]) == 0.0
+    # A resumed trial's record times only its last run; its curve's clock counts the earlier runs too.
+    resumed = {"wall_time": 60.0, "curve": [{"step": 500, "wall_time": 400.0}, {"step": 1000, "wall_time": 850.0}]}
+    assert _trial_seconds(resumed) == 850.0 and _trial_seconds({"wall_time": 60.0, "curve": []}) == 60.0
 
 
 def test_one_driver_per_directory(tmp_path):

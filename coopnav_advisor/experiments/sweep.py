@@ -326,7 +326,7 @@ class TrialState:
     step: int = 0  # environment steps reached (running or killed trials)
     budget: int = 0
     note: str = ""  # who runs it, or the failure
-    seconds: float = 0.0  # wall time of a done trial, from its record
+    seconds: float = 0.0  # wall time of a done trial (``_trial_seconds``)
 
 
 def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
@@ -354,6 +354,13 @@ def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
     return step, int(budget)
 
 
+def _trial_seconds(record: dict[str, Any]) -> float:
+    """A done trial's wall time: the run's own clock at its last evaluation when the curve has it
+    (it counts the runs before a resume too; the record's ``wall_time`` is the last run's only)."""
+    curve = record.get("curve") or [{}]
+    return float(max(record.get("wall_time") or 0.0, curve[-1].get("wall_time") or 0.0))
+
+
 def sweep_status(out: str | Path) -> list[TrialState]:
     """The state of every planned trial of the sweep in ``out``."""
     out = Path(out)
@@ -364,7 +371,7 @@ def sweep_status(out: str | Path) -> list[TrialState]:
     states = []
     for trial in plan["trials"]:
         if trial.trial_id in records:
-            states.append(TrialState(trial, "done", seconds=float(records[trial.trial_id].get("wall_time") or 0.0)))
+            states.append(TrialState(trial, "done", seconds=_trial_seconds(records[trial.trial_id])))
             continue
         step, budget = _progress(trial, runs_root / trial.dir_name)
         holder = lock_holder(runs_root, trial.trial_id)
@@ -394,16 +401,19 @@ def seconds_to_go(states: list[TrialState]) -> float | None:
     if not times:
         return None
     overall = statistics.median(s for v in times.values() for s in v)
+    median = {routine: statistics.median(v) for routine, v in times.items()}
     total = 0.0
     for t in states:
         if t.state != "done":
             left = 1.0 - (t.step / t.budget if t.budget else 0.0)
-            total += max(0.0, left) * (statistics.median(times[t.trial.routine]) if t.trial.routine in times else overall)
+            total += max(0.0, left) * median.get(t.trial.routine, overall)
     return total
 
 
 def _duration(seconds: float) -> str:
-    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min" if seconds >= 60 else f"{seconds:.0f} s"
+    if seconds >= 3600:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 60:.0f} min" if seconds >= 60 else f"{seconds:.0f} s"
 
 
 def format_status(out: str | Path, states: list[TrialState] | None = None, width: int = 30) -> str:
