@@ -162,7 +162,7 @@ def test_status_shows_running_failed_and_to_do(tmp_path):
 
 def test_time_to_go_takes_each_routines_median_and_the_share_of_steps_left():
     def state(routine, kind, seconds=0.0, step=0):
-        return TrialState(Trial("wc", routine, 0, {"lr": len(routine) + seconds + step}), kind, step, 100, seconds=seconds)
+        return TrialState(Trial("wc", routine, 0, {"lr": 1e-3}), kind, step, 100, seconds=seconds)
 
     assert seconds_to_go([state("ppo", "to do")]) is None  # nothing done, nothing to go by
     states = [state("ppo", "done", 100.0), state("ppo", "done", 120.0), state("ppo", "done", 900.0),  # median 120
