@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB
-from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic, load_released_weights
 from coopnav_advisor.ppo.rollout import Rollout
 from coopnav_advisor.ppo.routines import Stage
 from coopnav_advisor.ppo.update import UpdateSettings, minibatch_loss
@@ -31,19 +31,7 @@ LSTM = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
 
 
 def our_model(weights: dict[str, np.ndarray]) -> MiniGridActorCritic:
-    model = MiniGridActorCritic(A, hidden=H)
-    w = {k: torch.from_numpy(v) for k, v in weights.items()}
-    with torch.no_grad():
-        for name, offset in OFFSETS.items():
-            table = w[f"{name}_embedding.weight"]
-            model.embed.weight[offset:offset + len(table)] = table
-        for k in LSTM:
-            getattr(model.lstm, k).copy_(w[f"actor_critic.state_encoder.rnn.{k}"])
-        model.start_state.copy_(w["actor_critic.state_encoder.init_hidden_state"].view(-1))
-        for head, rows in HEAD_ROWS.items():
-            getattr(model, head).weight.copy_(w["actor_critic.ac_nonrecurrent_head.linear.weight"][rows])
-            getattr(model, head).bias.copy_(w["actor_critic.ac_nonrecurrent_head.linear.bias"][rows])
-    return model
+    return load_released_weights(MiniGridActorCritic(A, hidden=H), {k: torch.from_numpy(v) for k, v in weights.items()})
 
 
 def released_layout(model: MiniGridActorCritic, weights: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -95,3 +83,16 @@ def test_the_case_exercises_every_part():
     assert 0 < (batch["masks"] == 0).mean() < 0.3
     assert set(np.unique(batch["expert"])) == set(range(A))
     assert len({FIXTURE["results"][str(a)]["loss"] for a in ALPHAS}) == len(ALPHAS)
+
+
+def test_a_released_ppo_head_loads_as_actor_and_critic_and_a_wrong_one_is_refused():
+    weights, _ = make_case()
+    w = {k: torch.from_numpy(v) for k, v in weights.items()}
+    head_w, head_b = "actor_critic.ac_nonrecurrent_head.linear.weight", "actor_critic.ac_nonrecurrent_head.linear.bias"
+    without_aux = {name: torch.cat([w[name][:A], w[name][2 * A:]]) for name in (head_w, head_b)}
+    ppo = {**w, **without_aux}
+    model = load_released_weights(MiniGridActorCritic(A, hidden=H), ppo)
+    assert torch.equal(model.actor.weight, w[head_w][:A]) and torch.equal(model.critic.bias, w[head_b][2 * A:])
+    assert torch.equal(model.lstm.weight_hh_l0, w["actor_critic.state_encoder.rnn.weight_hh_l0"])
+    with pytest.raises(ValueError, match="head of 5 rows"):
+        load_released_weights(MiniGridActorCritic(A, hidden=H), {**w, head_w: w[head_w][:5], head_b: w[head_b][:5]})

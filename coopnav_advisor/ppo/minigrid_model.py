@@ -41,7 +41,8 @@ from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 from coopnav_advisor.ppo.models import add_policy_heads, add_start_state, init_lstm
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
-__all__ = ["MiniGridActorCritic", "cell_gate_inputs", "cell_codes", "cell_contents", "MAX_CONTENTS"]
+__all__ = ["MiniGridActorCritic", "cell_gate_inputs", "cell_codes", "cell_contents", "load_released_weights",
+           "MAX_CONTENTS"]
 
 #: Distinct cell contents ``content_table`` folds (a crossing task shows about six); beyond them
 #: acting sums the 147 rows of ``folded_table``.
@@ -209,3 +210,45 @@ def cell_gate_inputs(obs: torch.Tensor, embed: nn.Embedding, offsets: torch.Tens
     uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
     flat = per_cell.reshape(cells * U, -1)
     return uses @ flat if bias is None else torch.addmm(bias, uses, flat)
+
+
+#: The released code's parameter names for our LSTM's (AllenAct's ``RNNStateEncoder``).
+RELEASED_LSTM = {k: f"actor_critic.state_encoder.rnn.{k}" for k in ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0",
+                                                                     "bias_hh_l0")}
+
+
+def load_released_weights(model: MiniGridActorCritic, weights: dict[str, torch.Tensor]) -> MiniGridActorCritic:
+    """Copy a released MiniGrid model's parameters into ``model``; returns it.
+
+    ``weights`` is the ``model_state_dict`` of the released code's checkpoint: AllenAct's
+    ``MiniGridSimpleConvRNN`` with an LSTM, three embedding tables (object, colour, state; ours
+    holds them as one, at ``offsets``), the learned start state, and one linear head whose rows are
+    the actor, then ADVISOR's auxiliary actor (``LinearAdvisorActorCritic``; absent in
+    ``LinearActorCritic``), then the critic. The two models then compute the same outputs
+    (``tests/test_released_advisor_gradients.py``).
+    """
+    head_w = weights["actor_critic.ac_nonrecurrent_head.linear.weight"]
+    head_b = weights["actor_critic.ac_nonrecurrent_head.linear.bias"]
+    a = model.num_actions
+    if len(head_b) == 2 * a + 1:
+        heads = (model.actor, model.aux_actor, model.critic)
+    elif len(head_b) == a + 1:
+        heads = (model.actor, model.critic)
+    else:
+        raise ValueError(f"a released head of {len(head_b)} rows fits neither {a + 1} (actor, critic) "
+                         f"nor {2 * a + 1} (actor, auxiliary actor, critic) for {a} actions")
+    with torch.no_grad():
+        for name, offset in zip(("object", "color", "state"), model.offsets.tolist()):
+            table = weights[f"{name}_embedding.weight"]
+            model.embed.weight[offset:offset + len(table)] = table
+        for ours, theirs in RELEASED_LSTM.items():
+            getattr(model.lstm, ours).copy_(weights[theirs])
+        model.start_state.copy_(weights["actor_critic.state_encoder.init_hidden_state"].view(-1))
+        start = 0
+        for head in heads:
+            rows = head.weight.shape[0]
+            head.weight.copy_(head_w[start:start + rows])
+            head.bias.copy_(head_b[start:start + rows])
+            start += rows
+    model._folded = None  # the acting tables hold the old parameters
+    return model
