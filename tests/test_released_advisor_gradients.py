@@ -18,7 +18,7 @@ import pytest
 import torch
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB
-from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic, load_released_weights
+from coopnav_advisor.ppo.minigrid_model import RELEASED_LSTM, MiniGridActorCritic, load_released_weights
 from coopnav_advisor.ppo.rollout import Rollout
 from coopnav_advisor.ppo.routines import Stage
 from coopnav_advisor.ppo.update import UpdateSettings, minibatch_loss
@@ -27,7 +27,6 @@ from released_case import A, ALPHAS, B, CLIP, ENTROPY_COEF, H, T, VALUE_COEF, fi
 FIXTURE = json.loads((Path(__file__).parent / "fixtures" / "released_advisor_grads.json").read_text())
 OFFSETS = {"object": 0, "color": OBS_VOCAB[0], "state": OBS_VOCAB[0] + OBS_VOCAB[1]}
 HEAD_ROWS = {"actor": slice(0, A), "aux_actor": slice(A, 2 * A), "critic": slice(2 * A, 2 * A + 1)}
-LSTM = ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")
 
 
 def our_model(weights: dict[str, np.ndarray]) -> MiniGridActorCritic:
@@ -39,7 +38,7 @@ def released_layout(model: MiniGridActorCritic, weights: dict[str, np.ndarray]) 
     g = {n: p.grad.numpy() for n, p in model.named_parameters()}
     out = {f"{name}_embedding.weight": g["embed.weight"][offset:offset + len(weights[f"{name}_embedding.weight"])]
            for name, offset in OFFSETS.items()}
-    out.update({f"actor_critic.state_encoder.rnn.{k}": g[f"lstm.{k}"] for k in LSTM})
+    out.update({theirs: g[f"lstm.{ours}"] for ours, theirs in RELEASED_LSTM.items()})
     out["actor_critic.state_encoder.init_hidden_state"] = g["start_state"].reshape(1, 1, H)
     out["actor_critic.ac_nonrecurrent_head.linear.weight"] = np.concatenate([g[f"{h}.weight"] for h in HEAD_ROWS])
     out["actor_critic.ac_nonrecurrent_head.linear.bias"] = np.concatenate([g[f"{h}.bias"] for h in HEAD_ROWS])

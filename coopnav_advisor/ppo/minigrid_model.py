@@ -213,8 +213,8 @@ def cell_gate_inputs(obs: torch.Tensor, embed: nn.Embedding, offsets: torch.Tens
 
 
 #: The released code's parameter names for our LSTM's (AllenAct's ``RNNStateEncoder``).
-RELEASED_LSTM = {k: f"actor_critic.state_encoder.rnn.{k}" for k in ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0",
-                                                                     "bias_hh_l0")}
+RELEASED_LSTM = {k: f"actor_critic.state_encoder.rnn.{k}"
+                 for k in ("weight_ih_l0", "weight_hh_l0", "bias_ih_l0", "bias_hh_l0")}
 
 
 def load_released_weights(model: MiniGridActorCritic, weights: dict[str, torch.Tensor]) -> MiniGridActorCritic:
