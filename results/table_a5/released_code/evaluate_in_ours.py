@@ -32,7 +32,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     _, config = load_checkpoint(args.task_from)
-    env_kwargs = config.env_kwargs()
+    env_kwargs = config.env_kwargs(validation=True)  # the sweeps' evaluation env, not the training one
     runs = [("ours", p, load_checkpoint(p)[0]) for p in args.ours]
     for path in args.released:
         weights = torch.load(path, map_location="cpu", weights_only=True)["model_state_dict"]
