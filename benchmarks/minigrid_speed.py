@@ -15,7 +15,9 @@ Prints, in one process and one torch thread:
      of its per-content table, and acting through the dense input product (each as before those
      were written); with ``--method gail`` also with the
      discriminator's input layer as the dense product (before ``minigrid_model.cell_gate_inputs``);
-  4. one evaluation of 200 episodes of an untrained policy, each way (views included).
+  4. one evaluation of 200 episodes of an untrained policy, each way (views included), and in an
+     env that keeps the expert (sticky corruption's distance tables), as evaluation did before
+     ``env_kwargs(validation=True)`` dropped it.
 Each row gives steps per second of wall time and of this process's CPU time (one thread; the
 CPU figure is what a dedicated core would give, and barely moves with the machine's load).
 """
@@ -137,15 +139,18 @@ def _folded_rows_acting():
     return mock.patch.object(MiniGridActorCritic, "content_table", lambda self, code: (None, None))
 
 
-def evaluation_speed(task: str, episodes: int = 200) -> tuple[int, float, float]:
+def evaluation_speed(task: str, episodes: int = 200, with_expert: bool = False) -> tuple[int, float, float]:
     from coopnav_advisor.ppo import TrainConfig
     from coopnav_advisor.ppo.ppo import build_run_model, evaluate
 
     torch.manual_seed(0)
     cfg = TrainConfig(task=task).resolved()
     model = build_run_model(cfg)
+    env_kwargs = cfg.env_kwargs(validation=True)
+    if with_expert:
+        env_kwargs["expert"] = cfg.crossing_expert
     result = {}
-    wall, cpu = _timed(lambda: result.update(evaluate(model, task, cfg.env_kwargs(validation=True), episodes)))
+    wall, cpu = _timed(lambda: result.update(evaluate(model, task, env_kwargs, episodes)))
     return (int(result["mean_episode_length"] * episodes), wall, cpu)
 
 
@@ -207,6 +212,7 @@ def main() -> None:
             rows.append(("train() gail, the discriminator's input by the dense product",
                          train_speed(args.task, args.train_steps, args.method)))
     rows.append(("evaluate(), 200 episodes, untrained policy (episode steps)", evaluation_speed(args.task)))
+    rows.append(("evaluate(), the same, in an env with the expert", evaluation_speed(args.task, with_expert=True)))
     with _numpy_views():
         rows.append(("evaluate(), the same, the views in numpy", evaluation_speed(args.task)))
     with _folded_rows_acting():

@@ -479,3 +479,34 @@ def test_validation_layout_seeds_are_disjoint_from_training():
     train.reset()
     val.reset()
     assert train.layout_seed.max() < 2**30 <= val.layout_seed.min()
+
+
+def test_an_env_without_expert_steps_as_one_with_it_and_refuses_expert_calls():
+    """``expert=None`` (evaluation envs) drops the expert's bookkeeping, nothing the agent sees."""
+    kwargs = dict(obstacle="wall", size=9, num_crossings=2, corrupt_within=4, seed=3)
+    with_expert, without = BatchedCrossing(16, **kwargs), BatchedCrossing(16, expert=None, **kwargs)
+    np.testing.assert_array_equal(with_expert.reset(), without.reset())
+    actions = np.random.default_rng(0).integers(0, 3, size=(150, 16))
+    for a in actions:
+        for x, y in zip(with_expert.step(a), without.step(a)):
+            if isinstance(x, np.ndarray):
+                np.testing.assert_array_equal(x, y)
+        done = with_expert.step_count >= 40  # episodes of different lengths, restarted from the rng
+        np.testing.assert_array_equal(with_expert.reset_done(done), without.reset_done(done))
+    np.testing.assert_array_equal(with_expert.layout_seed, without.layout_seed)
+    with pytest.raises(ValueError, match="expert=None"):
+        without.expert_actions()
+    with pytest.raises(ValueError, match="expert=None"):
+        without.clean_expert_actions()
+    with pytest.raises(ValueError, match="expert"):
+        BatchedCrossing(1, expert="oracle")
+    obs, info = CrossingTaskEnv("wc_corrupt", expert=None).reset(seed=0)
+    assert "expert_action" not in info
+
+
+def test_the_evaluation_env_has_no_expert_and_the_training_env_has_one():
+    from coopnav_advisor.ppo.config import TrainConfig
+
+    cfg = TrainConfig(task="wc_corrupt", method="advisor").resolved()
+    assert cfg.env_kwargs(validation=True)["expert"] is None
+    assert cfg.env_kwargs()["expert"] == cfg.crossing_expert == "released"

@@ -50,6 +50,8 @@ excluded. It ignores the lights and never uses the switch. Where several shortes
       (``distance_table``, ``expert_action_from_table``).
     Both take a shortest path; they disagree in about 7% of the states a random walk visits on
     WallCrossing S25N10, and the released expert says "forward" less often (22% against 27%).
+    - ``expert=None``: no expert, for evaluation envs. ``expert_actions`` raises, and sticky
+      corruption keeps no distance tables (a third of the cost of starting an episode).
 Corrupt variants (N_C = ``corrupt_within``), the expert acts uniformly at random over the
 navigation actions:
     - ``corruption="sticky"`` (default, the paper's released code): from the first step at which
@@ -76,7 +78,7 @@ Arguments of ``BatchedCrossing``
     corruption      "sticky" or "current" (see above)
     repeat_failed_for   steps a failed layout is replayed for (0: never)
     lights_out      "zeros" or "distinct" (see above)
-    expert          "released" or "forward_first": how the expert breaks ties (see above)
+    expert          "released", "forward_first" (how the expert breaks ties) or None (see above)
     seed_split      "train" or "validation": the half of MiniGrid's seed range that layouts are
                     drawn from, so that validation layouts are never training layouts
                     (``layout_seed`` holds each env's current MiniGrid seed)
@@ -312,7 +314,7 @@ class BatchedCrossing:
         repeat_failed_for: int = 0,
         lights_out: str = "zeros",
         seed_split: str = "train",
-        expert: str = "released",
+        expert: str | None = "released",
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -336,8 +338,8 @@ class BatchedCrossing:
             raise ValueError(f"lights_out must be 'zeros' or 'distinct', got {lights_out!r}")
         if seed_split not in ("train", "validation"):
             raise ValueError(f"seed_split must be 'train' or 'validation', got {seed_split!r}")
-        if expert not in EXPERTS:
-            raise ValueError(f"expert must be one of {', '.join(EXPERTS)}, got {expert!r}")
+        if expert is not None and expert not in EXPERTS:
+            raise ValueError(f"expert must be None or one of {', '.join(EXPERTS)}, got {expert!r}")
         if max_steps is None:
             max_steps = 4 * size**2
         if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
@@ -370,8 +372,8 @@ class BatchedCrossing:
             env.gen_obs = _no_obs  # MiniGrid's own view is never needed
         self._dist: list[np.ndarray | None] = [None] * n
         # sticky corruption reads every env's distance each step: the tables side by side
-        self._dist_stack = (np.empty((n, self.size, self.size, 4), dtype=np.int32)
-                            if corrupt_within is not None and corruption == "sticky" else None)
+        sticky = corrupt_within is not None and corruption == "sticky" and expert is not None
+        self._dist_stack = np.empty((n, self.size, self.size, 4), dtype=np.int32) if sticky else None
         #: each env's agent: cell (x, y), direction (0 east, 1 south, 2 west, 3 north) and steps
         #: taken this episode. MiniGrid's envs only make the layouts; ``step`` moves the agents.
         self.agent_pos = np.zeros((n, 2), dtype=np.int64)
@@ -523,6 +525,7 @@ class BatchedCrossing:
         Repeated calls without a step in between return the same actions (the corrupt expert's
         random draws included).
         """
+        self._require_expert()
         if self._expert_cache is None:
             out = np.empty(self.num_envs, dtype=np.int64)
             for i, ((x, y), d) in enumerate(zip(self.agent_pos.tolist(), self.agent_dir.tolist())):
@@ -535,8 +538,13 @@ class BatchedCrossing:
 
     def clean_expert_actions(self) -> np.ndarray:
         """The uncorrupted expert's action in every env's current state, (num_envs,) int64."""
+        self._require_expert()
         return np.array([self._shortest_path_action(i, x, y, d)
                          for i, ((x, y), d) in enumerate(zip(self.agent_pos.tolist(), self.agent_dir.tolist()))])
+
+    def _require_expert(self) -> None:
+        if self.expert is None:
+            raise ValueError("this env was made with expert=None (an evaluation env): it has no expert actions")
 
     def minigrid_env(self, i: int):
         """Env ``i``'s MiniGrid ``CrossingEnv`` (its layout) with the agent set where this env's agent
@@ -599,7 +607,8 @@ class BatchedCrossing:
 
 
 class CrossingTaskEnv(gym.Env):
-    """Gymnasium view of one crossing task (a ``BatchedCrossing`` of one); ``info['expert_action']``."""
+    """Gymnasium view of one crossing task (a ``BatchedCrossing`` of one); ``info['expert_action']``
+    (absent with ``expert=None``)."""
 
     metadata = {"render_modes": ["ansi"]}
 
@@ -612,7 +621,10 @@ class CrossingTaskEnv(gym.Env):
         self.render_mode = render_mode
 
     def _info(self) -> dict[str, Any]:
-        return {"expert_action": int(self.core.expert_actions()[0]), "lights": bool(self.core.lights[0])}
+        info = {"lights": bool(self.core.lights[0])}
+        if self.core.expert is not None:
+            info["expert_action"] = int(self.core.expert_actions()[0])
+        return info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)

@@ -186,7 +186,8 @@ class TrainConfig:
         """Task arguments for ``coopnav_advisor.grid.make_batched`` (of a resolved config).
 
         ``validation``: the evaluation episodes' env (crossing: layouts from the validation half of
-        the seed range, and no failed-layout repetition, as the released code's test sampler).
+        the seed range, and no failed-layout repetition, as the released code's test sampler; and
+        no expert, which evaluation never asks for).
         """
         if self.task == "lighthouse":
             return {"world_radius": self.world_radius, "view_radius": self.view_radius,
@@ -195,5 +196,6 @@ class TrainConfig:
         if self.task in CROSSING_TASKS:
             return {"max_steps": self.max_steps, "corruption": self.corruption, "lights_out": self.lights_out,
                     "repeat_failed_for": 0 if validation else self.repeat_failed_for,
-                    "seed_split": "validation" if validation else "train", "expert": self.crossing_expert}
+                    "seed_split": "validation" if validation else "train",
+                    "expert": None if validation else self.crossing_expert}
         return {"max_steps": self.max_steps}

@@ -269,8 +269,9 @@ def evaluate_population(model: StackedModel, task: str, env_kwargs: dict, episod
             lengths[k, alive[k]] += 1
             success[k] |= alive[k] & term & (r > 0)
             alive[k] &= ~(term | trunc)
-            obs[k] = torch.from_numpy(envs[k].reset_done(term | trunc))
-            starts[k] = torch.from_numpy(term | trunc)
+            if alive[k].any():
+                obs[k] = torch.from_numpy(envs[k].reset_done(term | trunc))
+                starts[k] = torch.from_numpy(term | trunc)
     return [{"mean_return": float(returns[k].mean()), "mean_episode_length": float(lengths[k].mean()),
              "success_rate": float(success[k].mean())} for k in range(K)]
 

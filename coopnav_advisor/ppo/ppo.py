@@ -139,8 +139,9 @@ def evaluate(
         lengths[alive] += 1
         success |= alive & term & (r > 0)
         alive &= ~(term | trunc)
-        obs = torch.from_numpy(env.reset_done(term | trunc))  # finished envs idle on a new episode
-        starts = torch.from_numpy(term | trunc)
+        if alive.any():  # finished envs idle on a new episode until the last one ends
+            obs = torch.from_numpy(env.reset_done(term | trunc))
+            starts = torch.from_numpy(term | trunc)
     return {
         "mean_return": float(returns.mean()),
         "mean_episode_length": float(lengths.mean()),
