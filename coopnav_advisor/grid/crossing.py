@@ -51,7 +51,7 @@ excluded. It ignores the lights and never uses the switch. Where several shortes
     Both take a shortest path; they disagree in about 7% of the states a random walk visits on
     WallCrossing S25N10, and the released expert says "forward" less often (22% against 27%).
     - ``expert=None``: no expert, for evaluation envs. ``expert_actions`` raises, and sticky
-      corruption keeps no distance tables (a third of the cost of starting an episode).
+      corruption keeps no distance tables (on WC Corrupt 4/5 of the cost of starting an episode).
 Corrupt variants (N_C = ``corrupt_within``), the expert acts uniformly at random over the
 navigation actions:
     - ``corruption="sticky"`` (default, the paper's released code): from the first step at which
