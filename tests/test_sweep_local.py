@@ -118,6 +118,15 @@ def test_status_of_a_finished_sweep_and_the_cli(local_sweep, capsys):
     assert "4 done" in capsys.readouterr().out
 
 
+def test_status_into_a_pipe_closed_early_says_nothing(local_sweep):
+    _, out, _ = local_sweep
+    status = subprocess.Popen([sys.executable, "-m", "coopnav_advisor.experiments", "status", str(out)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    status.stdout.close()  # before the CLI has imported anything, let alone written
+    assert status.wait(timeout=120) == 0
+    assert status.stderr.read() == b""
+
+
 def test_status_shows_running_failed_and_to_do(tmp_path):
     from coopnav_advisor.experiments.executors import _trial_lock
 

@@ -10,6 +10,7 @@ Every flag is a field of the dataclasses below (``coopnav_advisor.config_cli``).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
@@ -121,6 +122,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         return {"run": _run, "status": _status, "report": _report}[args.command](options)
+    except BrokenPipeError:  # the reader left early (`advisor-sweep status | head`): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor is the exit's flush
+        return 0
     except (SpecError, SweepError, ValueError, ImportError, OSError) as err:
         parser.exit(2, f"advisor-sweep {args.command}: error: {err}\n")
     return 2  # unreachable
