@@ -17,6 +17,7 @@ import collections
 import datetime
 import json
 import shutil
+import statistics
 from pathlib import Path
 
 FILES = ("spec.toml", "plan.json", "records.jsonl", "trials.csv")
@@ -48,7 +49,7 @@ def status_markdown(sweep: Path, continue_with: str | None, note: str | None) ->
     lines += ["", "| routine | done | final reward: min / median / max |", "|---|---|---|"]
     for routine in total:
         values = sorted(finals.get(routine, []))
-        spread = f"{values[0]:.3f} / {values[len(values) // 2]:.3f} / {values[-1]:.3f}" if values else ""
+        spread = f"{values[0]:.3f} / {statistics.median(values):.3f} / {values[-1]:.3f}" if values else ""
         lines.append(f"| {routine} | {done.get(routine, 0)} / {total[routine]} | {spread} |")
     return "\n".join(lines) + "\n"
 

@@ -70,10 +70,18 @@ def rows(runs_root: str, machine: str, exclude: tuple[str, ...] = ()) -> list[di
                     "test_tasks": len(result["tasks"]),
                     "reward": round(result["reward"], 6), "success": round(result["success"], 6),
                     "ep_length": round(result["ep_length"], 2),
-                    # the published runs were evaluated every 250k steps; a checkpoint 2k past one is that one
-                    "published_reward": next((v for s, v in published.items() if abs(s - step) <= 2000), ""),
+                    "published_reward": _published_at(published, step),
                     "machine": machine})
     return sorted(out, key=lambda r: (r["routine"], r["draw"], r["seed"], r["training_steps"]))
+
+
+def _published_at(published: dict[int, float], step: int) -> float | str:
+    """The published run's reward at ``step``: at that very step if it was evaluated there, else at
+    one within 2000 steps (the published runs were evaluated every 250k steps; a checkpoint a
+    rollout past one is that one); "" if none. Some routines have both 1,000,000 and 1,002,000."""
+    if step in published:
+        return published[step]
+    return next((v for s, v in published.items() if abs(s - step) <= 2000), "")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -10,4 +10,4 @@ cd "$ROOT/allenact"
 KW=$(head -1 "$OUTDIR/train_cmd.txt" | sed 's/^train config_kwargs: //' | python -c 'import json,sys; d=json.load(sys.stdin); d["NUM_TEST_TASKS"]=int(__import__("os").environ.get("NUM_TEST_TASKS","200")); print(json.dumps(d))')
 LOG="$OUTDIR/test_$(basename "$CKPT" .pt | grep -o 'steps_[0-9]*').log"
 python main.py "$EXP" -b projects/advisor/minigrid_and_pd_experiments -o "$OUTDIR" -s "$SEED" -m 1 --eval -c "$CKPT" --config_kwargs "$KW" > "$LOG" 2>&1
-grep -o "num_test_tasks_complete 200.*" "$LOG" | tail -1
+grep -o "num_test_tasks_complete ${NUM_TEST_TASKS:-200}.*" "$LOG" | tail -1
