@@ -14,7 +14,9 @@ Prints, in one process and one torch thread:
      the expert in Python, with the views in numpy, acting by the 147 rows of the folded input table instead of the 49
      of its per-content table, and acting through the dense input product (each as before those
      were written); with ``--method gail`` also with the
-     discriminator's input layer as the dense product (before ``minigrid_model.cell_gate_inputs``);
+     discriminator's input layer as the dense product (before ``minigrid_model.cell_gate_inputs``)
+     and with the PPO part's rewards from a discriminator forward of their own (before they were
+     the same minibatch's discriminator-loss logits);
   4. one evaluation of 200 episodes of an untrained policy, each way (views included), and in an
      env that keeps the expert (sticky corruption's distance tables), as evaluation did before
      ``env_kwargs(validation=True)`` dropped it.
@@ -109,6 +111,21 @@ def _dense_discriminator():
         return F.linear(self.embed(obs, actions), self.rnn.weight_ih, self.rnn.bias_ih)
 
     return mock.patch.object(Discriminator, "gate_inputs", gate_inputs)
+
+
+def _fresh_reward_forward():
+    """A context in which GAIL's PPO part runs the discriminator again for its rewards, as before
+    they were taken from the same minibatch's discriminator loss."""
+    from unittest import mock
+
+    from coopnav_advisor.ppo import gail
+
+    ppo_loss = gail._ppo_loss
+
+    def without_logits(*args):
+        return ppo_loss(*args[:-1])
+
+    return mock.patch.object(gail, "_ppo_loss", without_logits)
 
 
 def _dense_acting():
@@ -210,6 +227,9 @@ def main() -> None:
     if args.method == "gail":
         with _dense_discriminator():
             rows.append(("train() gail, the discriminator's input by the dense product",
+                         train_speed(args.task, args.train_steps, args.method)))
+        with _fresh_reward_forward():
+            rows.append(("train() gail, its rewards by a discriminator forward of their own",
                          train_speed(args.task, args.train_steps, args.method)))
     rows.append(("evaluate(), 200 episodes, untrained policy (episode steps)", evaluation_speed(args.task)))
     rows.append(("evaluate(), the same, in an env with the expert", evaluation_speed(args.task, with_expert=True)))

@@ -386,10 +386,44 @@ def test_gail_ignores_the_env_reward(tmp_path):
     assert results[0][2][2] == pytest.approx(1e-4 + 8 * 25 * 2)
 
 
+def test_gail_rewards_reuse_the_discriminator_losss_logits_as_a_fresh_forward_would_give(tmp_path, monkeypatch):
+    """Where the discriminator trains in the same minibatch, the PPO part takes its rewards from
+    the logits the discriminator loss computed, at the same parameters: the update is the one that
+    runs the discriminator again for them."""
+    cfg, d, model, disc, optimizer, rollout = _gail_rollout(tmp_path)
+    stage = plan("gail", 400, steps_per_rollout=100)[1]
+    assert stage.discriminator_epochs > 0 and stage.loss != "none"
+    reused = []
+    real_ppo_loss = gail_module._ppo_loss
+
+    def fresh_forward(*args):
+        *rest, agent_logits = args
+        reused.append(agent_logits is not None)
+        return real_ppo_loss(*rest)  # without the logits: the discriminator runs again
+
+    results = []
+    for patched in (False, True):
+        if patched:
+            monkeypatch.setattr(gail_module, "_ppo_loss", fresh_forward)
+        m, dd = copy.deepcopy(model), copy.deepcopy(disc)
+        opt = torch.optim.Adam([*m.parameters(), *dd.parameters()], lr=1e-3)
+        torch.manual_seed(1)
+        rms = RunningMeanStd()
+        stats = gail_module.gail_update(m, dd, opt, copy.copy(rollout), DemoStreams(d, 2, 25, np.random.default_rng(0)),
+                                        stage, _settings(), rms, 0.99, 1.0)
+        results.append((m.state_dict(), dd.state_dict(), rms.state(), stats))
+    assert reused == [True] * 8  # 4 PPO epochs x 2 minibatches, each with the discriminator's logits
+    for ours, fresh in zip(results[0][:2], results[1][:2]):
+        for name, tensor in ours.items():
+            torch.testing.assert_close(tensor, fresh[name], msg=name)
+    assert results[0][2] == pytest.approx(results[1][2])
+    assert results[0][3]["discriminator_reward"] == pytest.approx(results[1][3]["discriminator_reward"])
+
+
 def test_gail_warmup_trains_the_discriminator_alone_then_both(tmp_path, monkeypatch):
     calls = {"disc": [], "ppo": []}
-    real_disc, real_ppo = gail_module.discriminator_loss, gail_module._ppo_loss
-    monkeypatch.setattr(gail_module, "discriminator_loss",
+    real_disc, real_ppo = gail_module._discriminator_loss_and_agent_logits, gail_module._ppo_loss
+    monkeypatch.setattr(gail_module, "_discriminator_loss_and_agent_logits",
                         lambda *a, **k: (calls["disc"].append(1), real_disc(*a, **k))[1])
     monkeypatch.setattr(gail_module, "_ppo_loss", lambda *a, **k: (calls["ppo"].append(1), real_ppo(*a, **k))[1])
     per_rollout = []

@@ -26,7 +26,8 @@ Update (``gail_update``), per rollout: the stage's discriminator epochs and PPO 
 the same minibatches (fixed env groups in random order); where both run, one optimiser step
 takes the sum of both losses (the discriminator is part of the released model: one Adam, one
 gradient-norm clip). The PPO part recomputes each minibatch's rewards with the current
-discriminator, and its GAE, over the minibatch's first T - 1 steps bootstrapped from the stored
+discriminator (where the discriminator also trains, they are the logits its loss computed for
+that minibatch, at the same parameters), and its GAE, over the minibatch's first T - 1 steps bootstrapped from the stored
 value of step T (the released code's reduced horizon), normalises the advantages per minibatch,
 and uses the stage's clip, not decayed. Warm-up (A.7.1's "critical" pretraining): the first stage
 trains the discriminator alone, 100 epochs per rollout (``routines.plan``).
@@ -159,6 +160,13 @@ def gradient_penalty(discriminator: Discriminator, expert_encoded: torch.Tensor,
 def discriminator_loss(discriminator: Discriminator, expert: DemoBatch, obs: torch.Tensor, actions: torch.Tensor,
                        starts: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
     """BCE(D(expert), 1) + BCE(D(agent), 0) + ``PENALTY_COEF`` x gradient penalty, and its parts."""
+    loss, stats, _ = _discriminator_loss_and_agent_logits(discriminator, expert, obs, actions, starts)
+    return loss, stats
+
+
+def _discriminator_loss_and_agent_logits(discriminator: Discriminator, expert: DemoBatch, obs: torch.Tensor,
+                                         actions: torch.Tensor, starts: torch.Tensor):
+    """``discriminator_loss`` and, detached, the agent's logits D(obs, actions) (T, B) it computed."""
     if expert.obs.shape != obs.shape:
         raise ValueError(f"expert batch {tuple(expert.obs.shape)} and agent minibatch {tuple(obs.shape)} must match")
     # both batches in one GRU pass, side by side (the same as two passes: each sequence is its own)
@@ -171,22 +179,28 @@ def discriminator_loss(discriminator: Discriminator, expert: DemoBatch, obs: tor
            + F.binary_cross_entropy_with_logits(agent_logits, torch.zeros_like(agent_logits)))
     # the released code re-encodes both batches without gradient; the same values, computed once here
     penalty = gradient_penalty(discriminator, expert_encoded, agent_encoded)
-    return bce + PENALTY_COEF * penalty, {"discriminator_loss": float(bce.detach()),
-                                          "gradient_penalty": float(penalty.detach())}
+    stats = {"discriminator_loss": float(bce.detach()), "gradient_penalty": float(penalty.detach())}
+    return bce + PENALTY_COEF * penalty, stats, agent_logits.detach()
 
 
 @torch.no_grad()
 def gail_rewards(discriminator: Discriminator, obs: torch.Tensor, actions: torch.Tensor, starts: torch.Tensor,
-                 returns_rms: RunningMeanStd) -> torch.Tensor:
-    """The agent's rewards (T, B): the discriminator's logits over the running std of the returns."""
-    return discriminator(obs, actions, starts) / (math.sqrt(returns_rms.var) + 1e-8)
+                 returns_rms: RunningMeanStd, logits: torch.Tensor | None = None) -> torch.Tensor:
+    """The agent's rewards (T, B): the discriminator's logits over the running std of the returns.
+
+    ``logits``: those logits, if the caller has them at the discriminator's current parameters
+    (the discriminator loss of the same minibatch computes them before the optimiser step)."""
+    if logits is None:
+        logits = discriminator(obs, actions, starts)
+    return logits / (math.sqrt(returns_rms.var) + 1e-8)
 
 
 def _ppo_loss(model: nn.Module, discriminator: Discriminator, rollout: Rollout, mb: torch.Tensor,
-              returns_rms: RunningMeanStd, s: UpdateSettings, gamma: float, lam: float):
+              returns_rms: RunningMeanStd, s: UpdateSettings, gamma: float, lam: float,
+              agent_logits: torch.Tensor | None = None):
     obs, starts, actions = rollout.obs[:, mb], rollout.starts[:, mb], rollout.actions[:, mb]
     values = rollout.values[:, mb]
-    rewards = gail_rewards(discriminator, obs, actions, starts, returns_rms)
+    rewards = gail_rewards(discriminator, obs, actions, starts, returns_rms, logits=agent_logits)
     # the released code's reduced horizon: steps 0..T-2, bootstrapped from the stored value of step T-1
     advantages = gae(rewards[:-1], values[:-1], rollout.dones[:-1, mb], values[-1], gamma, lam)
     returns = advantages + values[:-1]
@@ -214,13 +228,15 @@ def gail_update(model: nn.Module, discriminator: Discriminator, optimizer: torch
     counts: dict[str, int] = {}
     for epoch in range(max(ppo_epochs, stage.discriminator_epochs)):
         for mb in minibatch_groups(rollout.shape[1], s.num_minibatches):
-            loss, stats = 0.0, {}
+            loss, stats, agent_logits = 0.0, {}, None
             if epoch < stage.discriminator_epochs:
-                d_loss, d_stats = discriminator_loss(discriminator, expert.next_batch(), rollout.obs[:, mb],
-                                                     rollout.actions[:, mb], rollout.starts[:, mb])
+                d_loss, d_stats, agent_logits = _discriminator_loss_and_agent_logits(
+                    discriminator, expert.next_batch(), rollout.obs[:, mb], rollout.actions[:, mb],
+                    rollout.starts[:, mb])
                 loss, stats = loss + d_loss, {**stats, **d_stats}
-            if epoch < ppo_epochs:
-                p_loss, p_stats = _ppo_loss(model, discriminator, rollout, mb, returns_rms, s, gamma, lam)
+            if epoch < ppo_epochs:  # its rewards: the logits the discriminator loss just computed, if any
+                p_loss, p_stats = _ppo_loss(model, discriminator, rollout, mb, returns_rms, s, gamma, lam,
+                                            agent_logits)
                 loss, stats = loss + p_loss, {**stats, **p_stats}
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
