@@ -27,9 +27,9 @@ the same minibatches (fixed env groups in random order); where both run, one opt
 takes the sum of both losses (the discriminator is part of the released model: one Adam, one
 gradient-norm clip). The PPO part recomputes each minibatch's rewards with the current
 discriminator (where the discriminator also trains, they are the logits its loss computed for
-that minibatch, at the same parameters), and its GAE, over the minibatch's first T - 1 steps bootstrapped from the stored
-value of step T (the released code's reduced horizon), normalises the advantages per minibatch,
-and uses the stage's clip, not decayed. Warm-up (A.7.1's "critical" pretraining): the first stage
+that minibatch, at the same parameters), and its GAE, over the minibatch's first T - 1 steps
+bootstrapped from the stored value of step T (the released code's reduced horizon), normalises
+the advantages per minibatch, and uses the stage's clip, not decayed. Warm-up (A.7.1's "critical" pretraining): the first stage
 trains the discriminator alone, 100 epochs per rollout (``routines.plan``).
 """
 
