@@ -180,6 +180,10 @@ def test_time_to_go_takes_each_routines_median_and_the_share_of_steps_left():
               state("gail", "to do")]  # no gail done yet: the median of all done trials (110)
     assert seconds_to_go(states) == pytest.approx(120 + 0.75 * 120 + 10 + 110)
     assert seconds_to_go(states[:4]) == 0.0
+    # A routine none of whose trials is done goes by the pace of its started ones: 200 s for a
+    # fifth of its steps is 1000 s a trial; a trial killed with no clock read says nothing.
+    started = [state("gail", "running", seconds=200.0, step=20), state("gail", "to do", step=50)]
+    assert seconds_to_go(states[:4] + started + [state("gail", "to do")]) == pytest.approx(800 + 500 + 1000)
     # A resumed trial's record times only its last run; its curve's clock counts the earlier runs too.
     resumed = {"wall_time": 60.0, "curve": [{"step": 500, "wall_time": 400.0}, {"step": 1000, "wall_time": 850.0}]}
     assert _trial_seconds(resumed) == 850.0 and _trial_seconds({"wall_time": 60.0, "curve": []}) == 60.0

@@ -326,10 +326,17 @@ class TrialState:
     step: int = 0  # environment steps reached (running or killed trials)
     budget: int = 0
     note: str = ""  # who runs it, or the failure
-    seconds: float = 0.0  # wall time of a done trial (``_trial_seconds``)
+    seconds: float = 0.0  # wall time of a done trial (``_trial_seconds``), or of a started one so far
 
 
 def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
+    """(steps reached, step budget) of a trial's run directory (0 steps if it has not started)."""
+    step, budget, _ = _progress_and_clock(trial, run_dir)
+    return step, budget
+
+
+def _progress_and_clock(trial: Trial, run_dir: Path) -> tuple[int, int, float]:
+    """``_progress`` and the run's own clock (``wall_time``, seconds) at its last logged step."""
     trainer = trainer_for(trial.task)
     budget = trial.params.get(trainer.budget_field)
     config_path = run_dir / "config.json"
@@ -343,7 +350,7 @@ def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
             budget = getattr(config, trainer.budget_field)
     if budget is None:
         budget = 0
-    step = 0
+    step, clock = 0, 0.0
     metrics = run_dir / "metrics.csv"
     if metrics.is_file():
         with contextlib.suppress(OSError, ValueError):
@@ -351,7 +358,8 @@ def _progress(trial: Trial, run_dir: Path) -> tuple[int, int]:
             if len(lines) > 1:
                 header, last = lines[0].split(","), lines[-1].split(",")
                 step = int(float(last[header.index("step")]))
-    return step, int(budget)
+                clock = float(last[header.index("wall_time")]) if "wall_time" in header else 0.0
+    return step, int(budget), clock
 
 
 def _trial_seconds(record: dict[str, Any]) -> float:
@@ -373,14 +381,15 @@ def sweep_status(out: str | Path) -> list[TrialState]:
         if trial.trial_id in records:
             states.append(TrialState(trial, "done", seconds=_trial_seconds(records[trial.trial_id])))
             continue
-        step, budget = _progress(trial, runs_root / trial.dir_name)
+        step, budget, clock = _progress_and_clock(trial, runs_root / trial.dir_name)
         holder = lock_holder(runs_root, trial.trial_id)
         if holder is not None:
-            states.append(TrialState(trial, "running", step, budget, f"pid {holder.split()[-1]} on {holder.split()[0]}"))
+            state, note = "running", f"pid {holder.split()[-1]} on {holder.split()[0]}"
         elif trial.trial_id in failures:
-            states.append(TrialState(trial, "failed", step, budget, failures[trial.trial_id]["error"]))
+            state, note = "failed", failures[trial.trial_id]["error"]
         else:
-            states.append(TrialState(trial, "to do", step, budget, "killed, will resume" if step else ""))
+            state, note = "to do", "killed, will resume" if step else ""
+        states.append(TrialState(trial, state, step, budget, note, seconds=clock))
     return states
 
 
@@ -391,9 +400,11 @@ def _bar(fraction: float, width: int = 30) -> str:
 
 def seconds_to_go(states: list[TrialState]) -> float | None:
     """Trial time the unfinished trials still need, in seconds: each trial's median wall time of
-    the done trials of its routine (of all done trials where its routine has none yet), times the
-    share of its steps still to run. None while no trial is done. Routines differ several-fold in
-    cost (a failing policy's evaluation episodes run to the step cap), hence per routine."""
+    the done trials of its routine, times the share of its steps still to run. A routine with no
+    trial done yet takes the pace of its started ones (their clock over their share of steps done,
+    the median), and with none started the median of all done trials. None while no trial is done.
+    Routines differ several-fold in cost (a failing policy's evaluation episodes run to the step
+    cap; GAIL trains a discriminator beside the policy), hence per routine."""
     times: dict[str, list[float]] = {}
     for t in states:
         if t.state == "done" and t.seconds > 0:
@@ -402,6 +413,11 @@ def seconds_to_go(states: list[TrialState]) -> float | None:
         return None
     overall = statistics.median(s for v in times.values() for s in v)
     median = {routine: statistics.median(v) for routine, v in times.items()}
+    paces: dict[str, list[float]] = {}
+    for t in states:
+        if t.state != "done" and t.trial.routine not in median and t.step > 0 and t.budget and t.seconds > 0:
+            paces.setdefault(t.trial.routine, []).append(t.seconds * t.budget / t.step)
+    median.update({routine: statistics.median(v) for routine, v in paces.items()})
     total = 0.0
     for t in states:
         if t.state != "done":
@@ -433,7 +449,7 @@ def format_status(out: str | Path, states: list[TrialState] | None = None, width
         at_once = counts["running"]
         lines.append(f"to go: about {_duration(to_go)} of trial time"
                      + (f", {_duration(to_go / at_once)} at {at_once} trials at a time" if at_once > 1 else "")
-                     + " (median wall time of the done trials, per routine)")
+                     + " (median wall time of the done trials, per routine; see seconds_to_go)")
     for t in states:
         if t.state == "running":
             frac = t.step / t.budget if t.budget else 0.0
