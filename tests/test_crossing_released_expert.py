@@ -158,6 +158,6 @@ def test_the_option_reaches_the_env_and_old_configs_read_as_forward_first():
     assert TrainConfig.from_run_json({"task": "wc", "method": "ppo"}).crossing_expert == "forward_first"
     with pytest.raises(ValueError, match="crossing_expert must be one of released, forward_first"):
         TrainConfig(task="wc", crossing_expert="bfs").resolved()
-    with pytest.raises(ValueError, match="expert must be one of"):
+    with pytest.raises(ValueError, match="expert must be None or one of released, forward_first"):
         BatchedCrossing.from_task("wc", 1, expert="bfs")
     assert set(CROSSING_TASKS) >= {"wc", "lc_once_switch"}
