@@ -449,7 +449,7 @@ def format_status(out: str | Path, states: list[TrialState] | None = None, width
         at_once = counts["running"]
         lines.append(f"to go: about {_duration(to_go)} of trial time"
                      + (f", {_duration(to_go / at_once)} at {at_once} trials at a time" if at_once > 1 else "")
-                     + " (median wall time of the done trials, per routine; see seconds_to_go)")
+                     + " (per routine: the median wall time of its done trials, else the pace of its started ones)")
     for t in states:
         if t.state == "running":
             frac = t.step / t.budget if t.budget else 0.0
