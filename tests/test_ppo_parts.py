@@ -20,6 +20,7 @@ from coopnav_advisor.grid import make_batched
 from coopnav_advisor.ppo import TrainConfig, resume, train
 from coopnav_advisor.ppo import update as update_module
 from coopnav_advisor.ppo.models import build_model
+from coopnav_advisor.ppo.ppo import learning_rate, stage_clip, update_settings
 from coopnav_advisor.ppo.rollout import RolloutCollector, gae
 from coopnav_advisor.ppo.routines import Stage, compose_policy_loss, plan, value_loss
 from coopnav_advisor.ppo.update import UpdateSettings, minibatch_groups, normalise, ppo_update
@@ -167,6 +168,23 @@ def test_clip_decays_within_each_stage_and_restarts(tmp_path):
     assert clips == pytest.approx(expected, abs=1e-5)
     tf = [float(r["teacher_forcing"]) for r in rows]
     assert tf[0] == 1.0 and tf[9] == pytest.approx(0.1) and set(tf[10:]) == {0.0}
+
+
+def test_stage_clip_learning_rate_and_settings_as_the_stage_plans_them():
+    cfg = TrainConfig(task="wc_corrupt", method="gail", clip=0.1, lr=0.01, total_steps=1_000_000).resolved()
+    warm, main = plan("gail", 1_000_000, steps_per_rollout=2000)
+    ppo_stage, = plan("ppo", 1_000_000)
+    assert stage_clip(cfg, ppo_stage, 250_000) == pytest.approx(0.075)
+    assert stage_clip(cfg, ppo_stage, 1_000_000) == 0.0 and stage_clip(cfg, ppo_stage, 1_002_000) == 0.0
+    assert stage_clip(cfg, main, 490_000) == 0.1  # GAIL's PPO keeps its clip
+    no_decay = TrainConfig(**{**cfg.__dict__, "clip_decay": False})
+    assert stage_clip(no_decay, ppo_stage, 500_000) == 0.1
+    assert learning_rate(cfg, 250_000) == pytest.approx(0.0075)
+    assert learning_rate(TrainConfig(**{**cfg.__dict__, "lr_schedule": "constant"}), 250_000) == 0.01
+    demo_ppo, = plan("bc_demo_ppo", 1_000_000)
+    assert update_settings(cfg, demo_ppo, 0.05).epochs == demo_ppo.epochs == 2  # the stage's own count
+    settings = update_settings(cfg, ppo_stage, 0.05)
+    assert (settings.epochs, settings.clip, settings.num_minibatches) == (cfg.epochs, 0.05, cfg.num_minibatches)
 
 
 def test_stage_plan_rounds_like_the_released_code():

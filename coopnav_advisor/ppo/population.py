@@ -45,7 +45,7 @@ from coopnav_advisor.grid import CROSSING_TASKS, make_batched
 from coopnav_advisor.ppo.config import TrainConfig
 from coopnav_advisor.ppo.ppo import (EARLY_STOP_WINDOW, EVAL_FIELDS, METRIC_FIELDS, VALIDATION_SEED,
                                      advance_schedules, build_run_model, metrics_row, near_optimal_state,
-                                     sampling_seed, save_checkpoint, validation_goals, write_resume_point)
+                                     sampling_seed, save_checkpoint, stage_clip, validation_goals, write_resume_point)
 from coopnav_advisor.ppo.recurrence import flushes_subnormals
 from coopnav_advisor.ppo.rollout import Rollout, gae, sample_actions
 from coopnav_advisor.ppo.routines import DEMO_METHODS, METHODS, Stage, compose_policy_loss, plan, stage_index, value_loss
@@ -411,9 +411,7 @@ def _train(cfgs: list[TrainConfig], resume: bool) -> list[dict[str, Any]]:
             rollout = collector.collect(T, forcing)
             step += steps_per_update
             now = [p.at(tk) for p, tk in zip(plans, taken)]
-            clip = torch.tensor([c.clip * max(0.0, 1.0 - (tk + steps_per_update) / p.steps)
-                                 if c.clip_decay and p.clip_decay else c.clip
-                                 for c, p, tk in zip(cfgs, plans, taken)])
+            clip = torch.tensor([stage_clip(c, p, tk + steps_per_update) for c, p, tk in zip(cfgs, plans, taken)])
             advantages = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value,
                              first.gamma, first.gae_lambda)
             stats = population_update(model, optimizer, rollout, advantages, now, generators,

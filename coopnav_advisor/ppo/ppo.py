@@ -257,16 +257,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
 
-    probe = make_batched(cfg.task, 1, **cfg.env_kwargs())
     model = build_run_model(cfg)
-    extras = _Extras()
-    if demos is not None:
-        extras.demo_info = {"demos": str(demo_path), "demo_steps": len(demos), "demo_episodes": demos.card["episodes"]}
-        extras.streams = DemoStreams(demos, B // cfg.num_minibatches, T, np.random.default_rng([cfg.seed, 1]),
-                                     model.initial_state)
-    if any(st.discriminator_epochs for st in stages):
-        extras.discriminator = Discriminator(cfg.task, probe.observation_size, probe.num_actions)
-        extras.returns_rms = RunningMeanStd()
+    extras = _Extras.build(cfg, stages, model, demos, demo_path)
     params = [*model.parameters(), *(extras.discriminator.parameters() if extras.discriminator else ())]
     # fused: Adam's formula in one pass per parameter, 3-5x faster per step than the single-tensor
     # loop on the crossing model's 670k parameters (benchmarks/grid_adam_speed.py)
@@ -315,33 +307,16 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             step = counters["step"]
             k, taken = stage_index(stages, step)
             stage_plan = stages[k]
-            lr = cfg.lr * (1.0 - step / cfg.total_steps) if cfg.lr_schedule == "linear" else cfg.lr
+            lr = learning_rate(cfg, step)
             for group in optimizer.param_groups:
                 group["lr"] = lr
             rollout = (collector.collect(T, [stage_plan.at(taken + t * B).teacher_forcing for t in range(T)])
                        if stage_plan.collects else None)
             step += steps_per_update
             stage = stage_plan.at(taken)
-            # the released code decays the clip on the stage's step count after this rollout
-            decay = cfg.clip_decay and stage_plan.clip_decay
-            clip = cfg.clip * max(0.0, 1.0 - (taken + steps_per_update) / stage_plan.steps) if decay else cfg.clip
-            settings = UpdateSettings(
-                epochs=cfg.epochs if stage_plan.epochs is None else stage_plan.epochs,
-                num_minibatches=cfg.num_minibatches, clip=clip, ent_coef=cfg.ent_coef,
-                vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, alpha=cfg.alpha,
-                static_weight=cfg.static_weight, clip_value_loss=cfg.clip_value_loss, norm_adv=cfg.norm_adv,
-                adv_norm_scope=cfg.adv_norm_scope)
-            stats: dict[str, float] = {}
-            if stage_plan.discriminator_epochs:
-                stats.update(gail_update(model, extras.discriminator, optimizer, rollout, extras.streams, stage_plan,
-                                         settings, extras.returns_rms, cfg.gamma, cfg.gae_lambda))
-            elif stage_plan.loss != "none" and settings.epochs > 0:
-                advantages = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value,
-                                 cfg.gamma, cfg.gae_lambda)
-                stats.update(ppo_update(model, optimizer, rollout, advantages, stage, settings))
-            if stage_plan.demo_updates:
-                stats.update(demo_update(model, optimizer, extras.streams, stage_plan.demo_loss, stage_plan.demo_updates,
-                                         alpha=cfg.alpha, max_grad_norm=cfg.max_grad_norm))
+            clip = stage_clip(cfg, stage_plan, taken + steps_per_update)
+            stats = _learn(model, optimizer, rollout, stage_plan, stage, update_settings(cfg, stage_plan, clip),
+                           extras, cfg)
             counters["update"] += 1
             counters["step"] = step
             lengths = rollout.finished_lengths if rollout is not None else []
@@ -350,16 +325,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             metrics_log.write(row)
             if writer is not None:
                 write_scalars(writer, "update", row, step)
-            # the released criterion, watching the student's own episodes in the run's last stage (its
-            # refresh clock runs through every stage, as the released logging interval does)
-            stopped_early = False
-            if optimal_length is not None:
-                watched = k == len(stages) - 1 and stage.teacher_forcing == 0.0
-                near = near_optimal(counters["early_stop"], lengths if watched else [], step, stop_interval,
-                                    optimal_length)
-                stopped_early = watched and near
-                if stage_index(stages, step)[0] != k:  # a new stage's criterion starts with an empty memory
-                    counters["early_stop"] = near_optimal_state(counters["early_stop"]["next_check"])
+            stopped_early = optimal_length is not None and _stops_early(counters, stages, k, stage, lengths, step,
+                                                                      stop_interval, optimal_length)
             finished = stopped_early or counters["update"] == num_updates
             eval_due, ckpt_due = advance_schedules(counters, step, cfg)
             if not finished:  # the final evaluation and checkpoint come after the loop
@@ -421,6 +388,60 @@ def advance_schedules(counters: dict[str, Any], step: int, cfg: TrainConfig) -> 
     return eval_due, ckpt_due
 
 
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """The learning rate of the update after global step ``step``: ``lr`` decayed linearly to 0
+    over the whole run ("linear"), or constant."""
+    return cfg.lr * (1.0 - step / cfg.total_steps) if cfg.lr_schedule == "linear" else cfg.lr
+
+
+def stage_clip(cfg: TrainConfig, stage_plan, stage_steps: int) -> float:
+    """PPO's clip for the update made once ``stage_steps`` of the stage have been collected: decayed
+    linearly to 0 over the stage's own steps where both the config and the stage decay it (the
+    released code counts the stage's steps after the rollout), else ``clip``."""
+    if cfg.clip_decay and stage_plan.clip_decay:
+        return cfg.clip * max(0.0, 1.0 - stage_steps / stage_plan.steps)
+    return cfg.clip
+
+
+def update_settings(cfg: TrainConfig, stage_plan, clip: float) -> UpdateSettings:
+    """The update's hyperparameters: the config's, with the stage's own epoch count where it has one."""
+    return UpdateSettings(
+        epochs=cfg.epochs if stage_plan.epochs is None else stage_plan.epochs,
+        num_minibatches=cfg.num_minibatches, clip=clip, ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef,
+        max_grad_norm=cfg.max_grad_norm, alpha=cfg.alpha, static_weight=cfg.static_weight,
+        clip_value_loss=cfg.clip_value_loss, norm_adv=cfg.norm_adv, adv_norm_scope=cfg.adv_norm_scope)
+
+
+def _learn(model, optimizer, rollout, stage_plan, stage, settings: UpdateSettings, extras: "_Extras",
+           cfg: TrainConfig) -> dict[str, float]:
+    """One iteration's updates, as the stage plans them: GAIL's (discriminator and PPO on its
+    rewards) or PPO's loss on the rollout's advantages, then the updates on demonstration batches.
+    Returns their statistics."""
+    stats: dict[str, float] = {}
+    if stage_plan.discriminator_epochs:
+        stats.update(gail_update(model, extras.discriminator, optimizer, rollout, extras.streams, stage_plan,
+                                 settings, extras.returns_rms, cfg.gamma, cfg.gae_lambda))
+    elif stage_plan.loss != "none" and settings.epochs > 0:
+        advantages = gae(rollout.rewards, rollout.values, rollout.dones, rollout.next_value, cfg.gamma, cfg.gae_lambda)
+        stats.update(ppo_update(model, optimizer, rollout, advantages, stage, settings))
+    if stage_plan.demo_updates:
+        stats.update(demo_update(model, optimizer, extras.streams, stage_plan.demo_loss, stage_plan.demo_updates,
+                                 alpha=cfg.alpha, max_grad_norm=cfg.max_grad_norm))
+    return stats
+
+
+def _stops_early(counters: dict[str, Any], stages, k: int, stage, lengths: list, step: int, interval: int,
+                 optimal_length: float) -> bool:
+    """The released early stop after an update of stage ``k``: it watches the student's own
+    episodes (no teacher forcing) in the run's last stage; its refresh clock runs through every
+    stage, as the released logging interval does, and a new stage starts with an empty memory."""
+    watched = k == len(stages) - 1 and stage.teacher_forcing == 0.0
+    near = near_optimal(counters["early_stop"], lengths if watched else [], step, interval, optimal_length)
+    if stage_index(stages, step)[0] != k:
+        counters["early_stop"] = near_optimal_state(counters["early_stop"]["next_check"])
+    return watched and near
+
+
 def resume(run_dir: str | os.PathLike, *, progress: bool = True) -> dict[str, Any]:
     """Continue the killed run in ``run_dir`` from its last evaluation (``advisor-grid-train --resume``)."""
     run = RunDirectory(run_dir)
@@ -438,6 +459,22 @@ class _Extras:
         self.discriminator: Discriminator | None = None
         self.returns_rms: RunningMeanStd | None = None
         self.demo_info: dict[str, Any] = {}
+
+    @classmethod
+    def build(cls, cfg: TrainConfig, stages, model: nn.Module, demos, demo_path) -> "_Extras":
+        """The extras of the resolved config ``cfg``'s routine: demonstration streams of
+        ``num_envs // num_minibatches`` x ``rollout_steps`` where there are ``demos``, a fresh
+        discriminator where a stage trains one."""
+        extras = cls()
+        if demos is not None:
+            extras.demo_info = {"demos": str(demo_path), "demo_steps": len(demos), "demo_episodes": demos.card["episodes"]}
+            extras.streams = DemoStreams(demos, cfg.num_envs // cfg.num_minibatches, cfg.rollout_steps,
+                                         np.random.default_rng([cfg.seed, 1]), model.initial_state)
+        if any(st.discriminator_epochs for st in stages):
+            probe = make_batched(cfg.task, 1, **cfg.env_kwargs())
+            extras.discriminator = Discriminator(cfg.task, probe.observation_size, probe.num_actions)
+            extras.returns_rms = RunningMeanStd()
+        return extras
 
     def state(self) -> dict[str, Any]:
         state: dict[str, Any] = {}
