@@ -116,6 +116,25 @@ def test_report_sets_each_draw_beside_the_released_run(tmp_path, capsys):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_mean_gaps_pair_each_evaluation_with_the_released_one_nearest_it():
+    from coopnav_advisor.experiments.released import ReleasedRun, mean_gaps
+    from coopnav_advisor.experiments.report import Group
+
+    n = 12
+    ours = {f"t{k}": [(150_000, 0.1 * k), (300_000, 0.1 * k + 0.2)] for k in range(n)}
+    group = Group("wc_corrupt", "wc_corrupt", "advisor", ours, {f"t{k}": k for k in range(n)})
+    # the released runs evaluate a rollout later (152k, 302k), as on PoisonedDoors, and end level
+    runs = {k: ReleasedRun("wc_corrupt", "advisor", k, {}, (152_000, 302_000), (0.1 * k, 0.1 * k)) for k in range(n)}
+    first, last = mean_gaps([group], {("wc_corrupt", "advisor"): runs}, m=10, reps=200)
+    assert (first["step"], last["step"], last["n"]) == (150_000, 300_000, n)
+    assert first["difference"] == pytest.approx(0.0) and (first["ci_low"], first["ci_high"]) == pytest.approx((0, 0))
+    assert last["difference"] == pytest.approx(0.2) and last["ci_low"] == pytest.approx(0.2)  # a shift in every draw
+    assert last["ours"] == pytest.approx(0.1 * (n - 1) / 2 + 0.2) and last["released"] == pytest.approx(0.1 * (n - 1) / 2)
+    far = {k: ReleasedRun("wc_corrupt", "advisor", k, {}, (200_000, 302_000), (0.0, 0.0)) for k in range(n)}
+    assert [row["step"] for row in mean_gaps([group], {("wc_corrupt", "advisor"): far}, m=10, reps=20)] == [300_000]
+    assert mean_gaps([group], {("wc_corrupt", "advisor"): runs}, m=13) == []  # fewer than m shared draws
+
+
 def test_released_is_refused_for_a_sweep_that_is_not_a_grid_random_search(tmp_path):
     from coopnav_advisor.experiments.report import report
     from coopnav_advisor.experiments.sweep import SweepError

@@ -21,6 +21,10 @@ every run's hyperparameters are the draw's in ``space.released_stream``.
   the shared draws for both, its paired-bootstrap 95% interval of the difference, the released
   value over all 50 draws (the paper's cell), and how many draws end more than 0.05 apart;
 - ``released_pairs.csv``: every shared draw, its hyperparameters and both final rewards;
+- ``released_mean_gaps.csv`` (and a section of the markdown): per task and routine, at every
+  evaluation step both evaluated at, the mean reward over the shared draws for both and the
+  paired-bootstrap 95% interval of the difference, which says whether a gap is there from the
+  first evaluation or opens later in training;
 - ``released_scatter.png``: ours against the released final reward, draw by draw, a panel per
   task;
 - ``released_curves_<task>.png``: Fig. 5 routine by routine, ours against the released runs of
@@ -48,7 +52,7 @@ if TYPE_CHECKING:  # report imports this module when it writes the comparison
     from coopnav_advisor.experiments.report import Group
 
 __all__ = ["RELEASED_ENVS", "RELEASED_EXP_TYPES", "RELEASED_DRAWS_CSV", "ReleasedRun", "read_released_tsv",
-           "write_released_draws", "load_released_draws", "compare", "write_comparison"]
+           "write_released_draws", "load_released_draws", "compare", "mean_gaps", "write_comparison"]
 
 #: This library's task name -> the released code's environment name (its ``minigrid_constants``).
 RELEASED_ENVS = {"poisoned_doors": "PoisonedDoors", "lc": "CrossingS25N10", "wc": "WallCrossingS25N10",
@@ -68,6 +72,11 @@ RELEASED_DRAWS_CSV = "released_draws.csv"
 RELEASED_DRAWS = 50
 #: Two final rewards of one draw count as apart when they differ by more than this.
 APART = 0.05
+
+#: An evaluation of ours and one of the released run count as the same when their steps differ by at
+#: most this share of the run (a rollout or two: the released PoisonedDoors runs evaluate at 152k and
+#: 302k where ours do at 150k and 300k).
+STEP_TOLERANCE = 0.02
 
 #: Differences below this are float rounding (two equal sets of rewards, summed in another order).
 _TIE = 1e-9
@@ -184,6 +193,43 @@ def compare(groups: Sequence[Group], released: dict[tuple[str, str], dict[int, R
     return summary, pairs
 
 
+def mean_gaps(groups: Sequence[Group], released: dict[tuple[str, str], dict[int, ReleasedRun]], m: int = 10,
+              reps: int = 5000, seed: int = 0) -> list[dict[str, Any]]:
+    """For every routine with at least m shared draws, at every evaluation step of ours where each
+    shared draw's released run has an evaluation near it (``STEP_TOLERANCE``): the mean reward over
+    those draws, ours and released, and the 95% paired-bootstrap interval of the difference (the
+    mean is the expected max of one draw, so the interval is ``bootstrap_expected_max_difference``
+    at m = 1)."""
+    rows = []
+    for group in groups:
+        runs = released.get((group.task, group.routine))
+        if not runs:
+            continue
+        shared = _shared(group, runs)
+        if shared.n < m:
+            continue
+        steps, table = shared.rewards_at_steps()
+        draws = sorted(shared.draws.values())  # rewards_at_steps' row order
+        for j, step in enumerate(steps):
+            theirs = [_reward_near(runs[d], int(step), STEP_TOLERANCE * int(steps[-1])) for d in draws]
+            if None in theirs:
+                continue
+            ours, theirs = table[:, j], np.array(theirs)
+            interval = bootstrap_expected_max_difference(ours, theirs, 1, reps, seed + j)
+            rows.append({"task": group.task, "routine": group.routine, "n": shared.n, "step": int(step),
+                         "ours": float(ours.mean()), "released": float(theirs.mean()),
+                         "difference": float(ours.mean() - theirs.mean()), "ci_low": interval.low,
+                         "ci_high": interval.high})
+    return rows
+
+
+def _reward_near(run: ReleasedRun, step: int, tolerance: float) -> float | None:
+    """The run's reward at its evaluation step nearest ``step`` (the exact one if it has it),
+    None if that is more than ``tolerance`` steps away."""
+    nearest = min(range(len(run.steps)), key=lambda i: abs(run.steps[i] - step))
+    return run.rewards[nearest] if abs(run.steps[nearest] - step) <= tolerance else None
+
+
 def _shared(group: Group, runs: dict[int, ReleasedRun]) -> Group:
     """``group`` with only the draws the released search has a run of."""
     return group.subset([tid for tid, draw in group.draws.items() if draw != "" and draw in runs])
@@ -210,6 +256,39 @@ def _markdown(summary: list[dict[str, Any]], m: int, reps: int) -> str:
                 cells = [f"{row['ours']:.3f}", f"{row['released']:.3f}", f"**{diff}**" if apart else diff]
             lines.append(f"| {label} | {row['n']} | " + " | ".join(cells)
                          + f" | {released_all} | {row['ours_higher']} | {row['released_higher']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _gaps_markdown(gaps: list[dict[str, Any]], reps: int) -> str:
+    if not gaps:
+        return ""
+    lines = ["# Mean reward over the shared draws at every evaluation", "",
+             "Ours minus the released runs of the same draws, the mean over the draws at each evaluation step "
+             f"with its 95% interval from {reps} paired-bootstrap resamples (bold: the interval does not hold 0), "
+             "then both means at our last evaluation. The released runs count at their evaluation nearest "
+             f"ours, within {STEP_TOLERANCE:.0%} of the run's length. A gap in the expected max that is there from the first "
+             "evaluation lies in the early, imitation-heavy part of training; one that opens later, in the rest.",
+             ""]
+    for task in dict.fromkeys(row["task"] for row in gaps):
+        rows = [r for r in gaps if r["task"] == task]
+        steps = sorted({r["step"] for r in rows})
+        lines += [f"## {TASK_TITLES.get(task, task)}", "",
+                  "| routine | n | " + " | ".join(f"{step / 1000:g}k" for step in steps) + " | ours, mean | released, mean |",
+                  "|---|---|" + "---|" * (len(steps) + 2)]
+        for routine in dict.fromkeys(r["routine"] for r in rows):
+            by_step = {r["step"]: r for r in rows if r["routine"] == routine}
+            cells = []
+            for step in steps:
+                row = by_step.get(step)
+                if row is None:
+                    cells.append("")
+                    continue
+                text = f"{row['difference']:+.3f} [{row['ci_low']:+.3f}, {row['ci_high']:+.3f}]"
+                cells.append(f"**{text}**" if row["ci_low"] > _TIE or row["ci_high"] < -_TIE else text)
+            last = by_step[max(by_step)]
+            lines.append(f"| {ROUTINE_LABELS.get(routine, routine)} (`{routine}`) | {last['n']} | " + " | ".join(cells)
+                         + f" | {last['ours']:.3f} | {last['released']:.3f} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -310,10 +389,14 @@ def write_comparison(groups: Sequence[Group], released_csv: str | Path, dest: st
     summary, pairs = compare(groups, released, m, reps, seed)
     if not pairs:
         raise ValueError(f"no draw of the sweep is in {released_csv} (a sweep with sampler = \"released\"?)")
+    gaps = mean_gaps(groups, released, m, reps, seed)
     (dest / "released_comparison.md").write_text("# Draw by draw against the released search\n\n"
-                                                 + _markdown(summary, m, reps))
+                                                 + _markdown(summary, m, reps) + "\n" + _gaps_markdown(gaps, reps))
     written = [dest / "released_comparison.md"]
-    for name, rows in (("released_comparison.csv", summary), ("released_pairs.csv", pairs)):
+    for name, rows in (("released_comparison.csv", summary), ("released_pairs.csv", pairs),
+                       ("released_mean_gaps.csv", gaps)):
+        if not rows:
+            continue
         with open(dest / name, "w", newline="") as f:
             writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")
             writer.writeheader()
