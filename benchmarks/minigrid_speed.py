@@ -11,8 +11,9 @@ Prints, in one process and one torch thread:
      episodes, a new layout each, as late in training);
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
      end-to-end environment steps per second and the implied time per 1M steps; as it runs, with
-     the expert in Python, with the views in numpy, acting by the 147 rows of the folded input table instead of the 49
-     of its per-content table, and acting through the dense input product (each as before those
+     the expert in Python, with the views in numpy, acting by the Python step instead of the
+     compiled ``lstm_act``, acting by the 147 rows of the folded input table instead of the 49 of
+     its per-content table, and acting through the dense input product (each as before those
      were written); with ``--method gail`` also with the
      discriminator's input layer as the dense product (before ``minigrid_model.cell_gate_inputs``)
      and with the PPO part's rewards from a discriminator forward of their own (before they were
@@ -27,6 +28,7 @@ CPU figure is what a dedicated core would give, and barely moves with the machin
 from __future__ import annotations
 
 import argparse
+import contextlib
 import tempfile
 import time
 
@@ -128,6 +130,17 @@ def _fresh_reward_forward():
     return mock.patch.object(gail, "_ppo_loss", without_logits)
 
 
+def _python_acting():
+    """A context in which the MiniGrid model acts by its Python step (``content_table``, the LSTM
+    cell and the heads as tensor operations), as before the compiled ``lstm_act``."""
+    from unittest import mock
+
+    from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+
+    return mock.patch.object(MiniGridActorCritic, "_compiled_step", lambda self, obs, state, starts: None)
+
+
+@contextlib.contextmanager
 def _dense_acting():
     """A context in which the MiniGrid model acts through the dense input product, as before
     ``folded_table`` (the update's gradient paths are untouched)."""
@@ -143,9 +156,11 @@ def _dense_acting():
         lstm = self.lstm
         return torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, self.encode(obs), lstm.weight_ih_l0.t())
 
-    return mock.patch.object(MiniGridActorCritic, "input_projection", input_projection)
+    with _python_acting(), mock.patch.object(MiniGridActorCritic, "input_projection", input_projection):
+        yield
 
 
+@contextlib.contextmanager
 def _folded_rows_acting():
     """A context in which the MiniGrid model acts by the 147 rows of ``folded_table`` per
     observation, as before ``content_table``."""
@@ -153,7 +168,8 @@ def _folded_rows_acting():
 
     from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
 
-    return mock.patch.object(MiniGridActorCritic, "content_table", lambda self, code: (None, None))
+    with _python_acting(), mock.patch.object(MiniGridActorCritic, "content_table", lambda self, code: (None, None)):
+        yield
 
 
 def evaluation_speed(task: str, episodes: int = 200, with_expert: bool = False) -> tuple[int, float, float]:
@@ -218,6 +234,9 @@ def main() -> None:
         rows.append((f"train() {args.method}, the expert in Python", train_speed(args.task, args.train_steps, args.method)))
     with _numpy_views():
         rows.append((f"train() {args.method}, the views in numpy", train_speed(args.task, args.train_steps, args.method)))
+    with _python_acting():
+        rows.append((f"train() {args.method}, acting by the Python step (before lstm_act)",
+                     train_speed(args.task, args.train_steps, args.method)))
     with _folded_rows_acting():
         rows.append((f"train() {args.method}, acting by the 147 rows of folded_table",
                      train_speed(args.task, args.train_steps, args.method)))
@@ -235,6 +254,8 @@ def main() -> None:
     rows.append(("evaluate(), the same, in an env with the expert", evaluation_speed(args.task, with_expert=True)))
     with _numpy_views():
         rows.append(("evaluate(), the same, the views in numpy", evaluation_speed(args.task)))
+    with _python_acting():
+        rows.append(("evaluate(), the same, acting by the Python step (before lstm_act)", evaluation_speed(args.task)))
     with _folded_rows_acting():
         rows.append(("evaluate(), the same, acting by the 147 rows of folded_table", evaluation_speed(args.task)))
     with _dense_acting():

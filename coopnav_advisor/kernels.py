@@ -4,7 +4,8 @@ Four hot spots are written twice, in Python (the reference, and the fallback) an
 
 - ``"recurrence"`` (``ppo/recurrence_kernels.cpp``): the masked LSTM and GRU loops of
   ``coopnav_advisor.ppo.recurrence``, one matrix product and one or two fused, vectorised passes
-  per step (``coopnav_advisor.ppo.kernels`` says more);
+  per step (``coopnav_advisor.ppo.kernels`` says more), and the crossing model's acting step
+  (``MiniGridActorCritic.step`` without gradient);
 - ``"released_expert"`` (``grid/released_expert.cpp``): the released crossing expert's graph and
   search of ``coopnav_advisor.grid.released_expert``, which the crossing tasks query at every step.
 - ``"crossing_views"`` (``grid/crossing_views.cpp``): the crossing tasks' egocentric views with

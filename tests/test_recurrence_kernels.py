@@ -147,3 +147,95 @@ def test_degenerate_shapes_run_the_python_loops(calls):
     xw, h0, c0, keep, weight, start = _lstm_inputs(3, (0, 2), 4, torch.float32, seed=5)  # a population of none
     assert masked_lstm(xw, h0, c0, keep, weight, start=start).shape == (3, 0, 2, 4)
     assert not calls
+
+
+# ---- the crossing model's acting step ------------------------------------------------------------
+def _crossing_rollout(task, start_state, steps=40, envs=12, seed=0):
+    """A model and the observations and episode starts of a rollout of its policy on ``task``."""
+    import numpy as np
+
+    from coopnav_advisor.ppo import TrainConfig
+    from coopnav_advisor.ppo.ppo import build_run_model
+    from coopnav_advisor.ppo.rollout import RolloutCollector
+    from coopnav_advisor.grid import make_batched
+
+    cfg = TrainConfig(task=task, method="advisor", start_state=start_state).resolved()
+    torch.manual_seed(seed)
+    model = build_run_model(cfg)
+    collector = RolloutCollector(make_batched(task, envs, seed=seed, **cfg.env_kwargs()), model,
+                                 np.random.default_rng(seed))
+    rollout = collector.collect(steps, [0.0] * steps)
+    return build_run_model(cfg), rollout  # a fresh model: no contents seen yet
+
+
+@pytest.mark.parametrize("task, start_state", [("wc_corrupt", "learned"), ("lc_once_switch", "zeros"),
+                                               ("lc_corrupt", "learned")])
+def test_the_compiled_acting_step_matches_the_python_step(task, start_state, calls):
+    model, rollout = _crossing_rollout(task, start_state)
+    g = torch.Generator().manual_seed(1)
+    compiled_state = python_state = torch.randn(rollout.obs.shape[1], 2 * model.hidden, generator=g)
+    before = calls["lstm_act"]  # the rollout's own steps
+    with torch.no_grad():
+        for t in range(rollout.obs.shape[0]):
+            starts = rollout.starts[t] | (torch.rand(rollout.obs.shape[1], generator=g) < 0.2)
+            *compiled, compiled_state = model.step(rollout.obs[t], compiled_state, starts)
+            with kernels.python_loops():
+                *python, python_state = model.step(rollout.obs[t], python_state, starts)
+            for a, b in zip([*compiled, compiled_state], [*python, python_state]):
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=2e-6)
+    # every step ran compiled; a step that shows a content not seen before calls again once it has rows
+    assert rollout.obs.shape[0] <= calls["lstm_act"] - before <= rollout.obs.shape[0] + 4
+
+
+def test_the_acting_step_falls_back_where_the_content_table_cannot_fold(calls):
+    from coopnav_advisor.ppo.minigrid_model import MAX_CONTENTS, MiniGridActorCritic
+
+    model = MiniGridActorCritic(num_actions=3)
+    g = torch.Generator().manual_seed(2)
+    obs = torch.stack([torch.randint(0, v, (6, 7, 7), generator=g) for v in (12, 7, 4)], -1)  # many contents
+    assert len(torch.unique(obs[..., 0] * 28 + obs[..., 1] * 4 + obs[..., 2])) > MAX_CONTENTS
+    state, starts = torch.randn(6, 256, generator=g), torch.tensor([True, False] * 3)
+    with torch.no_grad():
+        fallback = model.step(obs, state, starts)
+        with kernels.python_loops():
+            python = model.step(obs, state, starts)
+    assert calls["lstm_act"] == 0
+    for a, b in zip(fallback, python):
+        torch.testing.assert_close(a, b)
+
+
+def test_the_acting_step_refuses_a_content_outside_the_vocabulary():
+    from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
+
+    model = MiniGridActorCritic(num_actions=3)
+    obs = torch.zeros(2, 7, 7, 3, dtype=torch.long)
+    with torch.no_grad():
+        model.step(obs, torch.zeros(2, 256), torch.ones(2, dtype=torch.bool))  # content (0, 0, 0) gets its rows
+        obs[1, 3, 3, 0] = 99
+        with pytest.raises(RuntimeError, match="outside the vocabulary"):
+            model.step(obs, torch.zeros(2, 256), torch.ones(2, dtype=torch.bool))
+
+
+def test_a_step_with_gradient_runs_the_python_step(calls):
+    model, rollout = _crossing_rollout("wc_corrupt", "learned", steps=3)
+    before = calls["lstm_act"]
+    logits, _, value, _ = model.step(rollout.obs[0], model.initial_state(rollout.obs.shape[1]), rollout.starts[0])
+    assert logits.requires_grad and value.requires_grad and calls["lstm_act"] == before
+
+
+def test_the_compiled_acting_step_follows_an_update():
+    model, rollout = _crossing_rollout("wc_corrupt", "learned", steps=6)
+    obs, starts, state = rollout.obs[0], rollout.starts[0], torch.randn(rollout.obs.shape[1], 2 * model.hidden)
+    with torch.no_grad():
+        before = model.step(obs, state, starts)[0]
+    optimizer = torch.optim.Adam(model.parameters(), lr=0.05, fused=True)  # moves no version counter
+    logits, _, _ = model.unroll(rollout.obs, rollout.starts, state)
+    logits.pow(2).sum().backward()
+    optimizer.step()
+    with torch.no_grad():
+        after = model.step(obs, state, starts)
+        with kernels.python_loops():
+            python = model.step(obs, state, starts)
+    assert not torch.allclose(after[0], before)
+    for a, b in zip(after, python):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=2e-6)

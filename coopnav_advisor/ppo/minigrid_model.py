@@ -26,7 +26,9 @@ PackedSequence, and acting faster than the dense input layer:
   batch of 200. ``content_table`` folds once more, per (cell, cell content) over the few contents
   seen so far (at most ``MAX_CONTENTS``), so that an observation sums 49 rows; inputs with more
   contents than that use the 147 rows. Both tables are rebuilt when the parameters change (once
-  per update).
+  per update). The whole acting step (those 49 rows' sum, the reset to the start state, the LSTM
+  cell, the heads) runs as one compiled call where it can (``lstm_act`` in
+  ``recurrence_kernels.cpp``): 2x faster on a rollout's 20 rows, 1.2-1.4x on an evaluation.
 - The recurrence with episode resets runs in ``coopnav_advisor.ppo.recurrence.masked_lstm``, whose
   backward pass is hand-written.
 """
@@ -38,6 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
+from coopnav_advisor.ppo import kernels
 from coopnav_advisor.ppo.models import add_policy_heads, add_start_state, init_lstm
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
@@ -139,23 +142,34 @@ class MiniGridActorCritic(nn.Module):
         inputs, the sum of its three ``folded_table`` rows. U grows as new contents appear;
         (None, None) once more than ``MAX_CONTENTS`` would be needed. Rebuilt with ``folded_table``.
         """
+        if not self._add_contents(code):
+            return None, None
+        table, cell_rows = self._content_rows()
+        return table, self._slot_of[code] + cell_rows
+
+    def _add_contents(self, code: torch.Tensor) -> bool:
+        """Give every content in ``code`` a slot of ``content_table``; False if that would take
+        more than ``MAX_CONTENTS``."""
         slot = self._slot_of[code]
         if (slot < 0).any():
             new = torch.unique(code[slot < 0])
             if len(self._contents) + len(new) > MAX_CONTENTS:
-                return None, None
+                return False
             self._slot_of[new] = torch.arange(len(self._contents), len(self._contents) + len(new))
             self._contents = torch.cat([self._contents, new])
             self._content = None
-            slot = self._slot_of[code]
+        return True
+
+    def _content_rows(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``content_table``'s table for the contents seen so far, and each cell's first row (c x U)."""
         folded = self.folded_table()
-        cells, U = code.shape[1], len(self._contents)
+        cells, U = self.folded_offsets.numel() // 3, len(self._contents)
         if self._content is None or self._content[0] is not folded:
             per_value = folded.view(cells, sum(OBS_VOCAB), -1)
             rows = cell_contents(self._contents) + self.offsets  # (U, 3) rows of per_value
             table = per_value[:, rows[:, 0]] + per_value[:, rows[:, 1]] + per_value[:, rows[:, 2]]
             self._content = (folded, table.reshape(cells * U, -1), torch.arange(cells) * U)
-        return self._content[1], slot + self._content[2]
+        return self._content[1], self._content[2]
 
     def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.actor(h), self.aux_actor(h), self.critic(h).squeeze(-1)
@@ -170,9 +184,36 @@ class MiniGridActorCritic(nn.Module):
         return masked_lstm(xw, h0, c0, keep, self.lstm.weight_hh_l0, return_cell=True, start=self.start_state)
 
     def step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
+        if not torch.is_grad_enabled():
+            acted = self._compiled_step(obs, state, starts)
+            if acted is not None:
+                return acted
         h, c = reset_state(state, starts, self.start_state).split(self.hidden, dim=-1)
         h, c = lstm_cell(self.input_projection(obs), h, c, self.lstm.weight_hh_l0)
         return (*self.heads(h), torch.cat([h, c], dim=-1))
+
+    def _compiled_step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
+        """``step`` without gradient in one compiled call (``recurrence_kernels.cpp``, ``lstm_act``):
+        the same equations up to float rounding, about 2x faster on a rollout's 20 rows. None
+        where it cannot run (no compiled loops, more distinct contents than ``content_table``
+        folds, other dtypes or layouts)."""
+        compiled = kernels.compiled()
+        if (compiled is None or state.dtype != torch.float32 or obs.dtype != torch.int64 or starts.dtype != torch.bool
+                or not (state.is_contiguous() and obs.is_contiguous() and starts.is_contiguous())):
+            return None
+        lstm = self.lstm
+        for attempt in range(2):
+            if len(self._contents):
+                table, _ = self._content_rows()
+                acted = compiled.lstm_act(
+                    obs, self._slot_of, len(self._contents), _CODE_WEIGHTS.tolist(), table, lstm.bias_ih_l0,
+                    lstm.bias_hh_l0, state, starts, self.start_state, lstm.weight_hh_l0, self.actor.weight,
+                    self.actor.bias, self.aux_actor.weight, self.aux_actor.bias, self.critic.weight, self.critic.bias)
+                if acted:
+                    return tuple(acted)
+            if attempt == 0 and not self._add_contents(cell_codes(obs)):  # new contents: give them rows
+                return None
+        return None
 
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
         h, c = self._run(obs, starts, state)

@@ -1,4 +1,5 @@
-// Fused CPU loops for the recurrences of coopnav_advisor/ppo/recurrence.py (see kernels.py).
+// Fused CPU loops for the recurrences of coopnav_advisor/ppo/recurrence.py (see kernels.py), and
+// the crossing model's acting step (MiniGridActorCritic.step without gradient, at the end).
 //
 // The Python loops there run about a dozen small tensor operations per time step, and on the
 // batches of a PPO minibatch (10-40 rows of 128-256 units) each operation costs more in dispatch
@@ -380,6 +381,140 @@ std::vector<Tensor> gru_backward(const Tensor& grad_out, const Tensor& entering,
   return {grad_gi, grad_gh, dh_next};
 }
 
+// ---- acting step ---------------------------------------------------------------------------
+// One step of the crossing model without gradient (rollouts, evaluation), the equations of
+// MiniGridActorCritic.step in one call: its dozen tensor operations on 20 rows cost more in
+// dispatch than in arithmetic. Each cell's content (type, colour, state) becomes one code, the
+// code a slot of the content table (the contents seen so far; slot -1: not seen yet, and the call
+// returns nothing so that Python can add it); the gate inputs are the sum of the table rows the
+// cells select, in order, plus b_ih + b_hh (embedding_bag's sum, then the bias). The state (N, 2H:
+// h, c) is reset to the start state (or zeros) where an episode starts; then the LSTM cell and the
+// three heads. Returns logits, auxiliary logits, value and the new state.
+
+// rows (N, cells): cell c of observation n selects table row c * U + slot; false if a slot is -1.
+bool content_rows(const Tensor& obs, const Tensor& slot_of, int64_t U, const std::vector<int64_t>& code_weights,
+                  Tensor& rows) {
+  const int64_t N = rows.size(0), cells = rows.size(1), codes = slot_of.numel();
+  const int64_t* obs_p = obs.data_ptr<int64_t>();
+  const int64_t* slot_p = slot_of.data_ptr<int64_t>();
+  int64_t* rows_p = rows.data_ptr<int64_t>();
+  for (int64_t i = 0; i < N * cells; ++i) {
+    const int64_t* o = obs_p + 3 * i;
+    const int64_t code = o[0] * code_weights[0] + o[1] * code_weights[1] + o[2] * code_weights[2];
+    TORCH_CHECK(code >= 0 && code < codes, "lstm_act: a cell content is outside the vocabulary");
+    const int64_t slot = slot_p[code];
+    TORCH_CHECK(slot < U, "lstm_act: a content slot is outside the table");
+    if (slot < 0) return false;
+    rows_p[i] = (i % cells) * U + slot;
+  }
+  return true;
+}
+
+template <typename T>
+void gather_rows_sum(const Tensor& rows, const Tensor& table, const Tensor& bias, Tensor& gates) {
+  const int64_t N = rows.size(0), R = rows.size(1), G = table.size(1);
+  const int64_t* rows_p = rows.data_ptr<int64_t>();
+  const T* table_p = table.data_ptr<T>();
+  const T* bias_p = bias.data_ptr<T>();
+  T* gates_p = gates.data_ptr<T>();
+  for (int64_t n = 0; n < N; ++n) {
+    T* out = gates_p + n * G;
+    const int64_t* r = rows_p + n * R;
+    // row by row, each read whole (the rows are far apart in the table), summed in embedding_bag's order
+    std::copy(table_p + r[0] * G, table_p + (r[0] + 1) * G, out);
+    for (int64_t k = 1; k < R; ++k) {
+      const T* src = table_p + r[k] * G;
+      for_chunks<T>(G, [&](int64_t j, int count) {
+        (Vec<T>::loadu(out + j, count) + Vec<T>::loadu(src + j, count)).store(out + j, count);
+      });
+    }
+    for_chunks<T>(G, [&](int64_t j, int count) {
+      (Vec<T>::loadu(out + j, count) + Vec<T>::loadu(bias_p + j, count)).store(out + j, count);
+    });
+  }
+}
+
+template <typename T>
+void lstm_act_impl(const Tensor& rows, const Tensor& table, const Tensor& bias, const Tensor& state,
+                   const Tensor& starts, const c10::optional<Tensor>& start, const Tensor& weight_hh,
+                   Tensor& gates, Tensor& entering, Tensor& new_state) {
+  const int64_t N = state.size(0), H = weight_hh.size(1);
+  gather_rows_sum<T>(rows, table, bias, gates);
+  const T* state_p = state.data_ptr<T>();
+  const bool* starts_p = starts.data_ptr<bool>();
+  const T* start_p = start.has_value() ? start->data_ptr<T>() : nullptr;
+  T* entering_p = entering.data_ptr<T>();  // (N, 2H): h, c after the reset
+  for (int64_t n = 0; n < N; ++n) {
+    T* e = entering_p + n * 2 * H;
+    if (!starts_p[n]) {
+      std::copy(state_p + n * 2 * H, state_p + (n + 1) * 2 * H, e);
+    } else if (start_p) {
+      std::copy(start_p, start_p + H, e);
+      std::copy(start_p, start_p + H, e + H);
+    } else {
+      std::fill(e, e + 2 * H, T(0));
+    }
+  }
+  at::addmm_out(gates, gates, entering.narrow(1, 0, H), weight_hh.t());
+  T* gates_p = gates.data_ptr<T>();
+  T* new_p = new_state.data_ptr<T>();
+  for (int64_t n = 0; n < N; ++n) {
+    const T* row = gates_p + n * 4 * H;
+    const T* c_in = entering_p + n * 2 * H + H;
+    T* h_out = new_p + n * 2 * H;
+    for_chunks<T>(H, [&](int64_t j, int count) {
+      const Vec<T> i = sigmoid(Vec<T>::loadu(row + j, count));
+      const Vec<T> f = sigmoid(Vec<T>::loadu(row + H + j, count));
+      const Vec<T> gg = Vec<T>::loadu(row + 2 * H + j, count).tanh();
+      const Vec<T> o = sigmoid(Vec<T>::loadu(row + 3 * H + j, count));
+      const Vec<T> c = f * Vec<T>::loadu(c_in + j, count) + i * gg;
+      c.store(h_out + H + j, count);
+      (o * c.tanh()).store(h_out + j, count);
+    });
+  }
+}
+
+std::vector<Tensor> lstm_act(const Tensor& obs, const Tensor& slot_of, int64_t U, std::vector<int64_t> code_weights,
+                             const Tensor& table, const Tensor& bias_ih, const Tensor& bias_hh, const Tensor& state,
+                             const Tensor& starts, const c10::optional<Tensor>& start, const Tensor& weight_hh,
+                             const Tensor& actor_weight, const Tensor& actor_bias, const Tensor& aux_weight,
+                             const Tensor& aux_bias, const Tensor& critic_weight, const Tensor& critic_bias) {
+  std::vector<Tensor> floats{table, bias_ih, bias_hh, state, weight_hh, actor_weight, actor_bias, aux_weight,
+                             aux_bias, critic_weight, critic_bias};
+  if (start.has_value()) floats.push_back(*start);
+  check_layout("lstm_act", floats);
+  for (const Tensor* t : {&obs, &slot_of}) {
+    TORCH_CHECK(t->device().is_cpu() && t->is_contiguous() && t->scalar_type() == at::kLong,
+                "lstm_act: obs and slot_of must be contiguous int64 CPU tensors");
+  }
+  TORCH_CHECK(starts.device().is_cpu() && starts.is_contiguous() && starts.scalar_type() == at::kBool,
+              "lstm_act: starts must be a contiguous bool CPU tensor");
+  TORCH_CHECK(code_weights.size() == 3, "lstm_act: code_weights must hold 3 numbers");
+  TORCH_CHECK(weight_hh.dim() == 2 && weight_hh.size(0) == 4 * weight_hh.size(1) && weight_hh.size(1) > 0,
+              "lstm_act: weight_hh must be (4H, H)");
+  const int64_t H = weight_hh.size(1), N = obs.size(0);
+  TORCH_CHECK(obs.dim() >= 2 && obs.size(-1) == 3 && N > 0, "lstm_act: obs must be (N, ..., 3) with N > 0");
+  const int64_t cells = obs.numel() / (3 * N);
+  TORCH_CHECK(U > 0 && table.dim() == 2 && table.size(0) == cells * U && table.size(1) == 4 * H,
+              "lstm_act: the table must be (cells x U, 4H)");
+  TORCH_CHECK(state.dim() == 2 && state.size(0) == N && state.size(1) == 2 * H && starts.numel() == N,
+              "lstm_act: state must be (N, 2H) and starts (N,)");
+  check_numel("lstm_act", "bias_ih", bias_ih, 4 * H);
+  check_numel("lstm_act", "bias_hh", bias_hh, 4 * H);
+  if (start.has_value()) check_numel("lstm_act", "start", *start, H);
+  Tensor rows = at::empty({N, cells}, obs.options());
+  if (!content_rows(obs, slot_of, U, code_weights, rows)) return {};
+  Tensor bias = bias_ih + bias_hh;  // as the Python step: the two biases summed, then added to the rows' sum
+  Tensor gates = at::empty({N, 4 * H}, table.options()), entering = at::empty({N, 2 * H}, table.options());
+  Tensor new_state = at::empty({N, 2 * H}, table.options());
+  AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "lstm_act", [&] {
+    lstm_act_impl<scalar_t>(rows, table, bias, state, starts, start, weight_hh, gates, entering, new_state);
+  });
+  const Tensor h = new_state.narrow(1, 0, H);
+  return {at::linear(h, actor_weight, actor_bias), at::linear(h, aux_weight, aux_bias),
+          at::linear(h, critic_weight, critic_bias).squeeze(-1), new_state};
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
@@ -387,4 +522,5 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("lstm_backward", &lstm_backward, "its backward: grad_gates, dh0, dc0, grad_entering");
   m.def("gru_forward", &gru_forward, "masked GRU over T steps: out, entering, gates, hidden_n");
   m.def("gru_backward", &gru_backward, "its backward: grad_gi, grad_gh, dh0");
+  m.def("lstm_act", &lstm_act, "the crossing model's acting step: logits, aux logits, value, new state");
 }
