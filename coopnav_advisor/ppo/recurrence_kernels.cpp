@@ -474,6 +474,31 @@ void lstm_act_impl(const Tensor& rows, const Tensor& table, const Tensor& bias, 
   }
 }
 
+// out (N, O) = h @ weight^T + bias, h the first H numbers of each row of state (N, 2H).
+template <typename T>
+void head_rows(const Tensor& state, int64_t H, const Tensor& weight, const Tensor& bias, Tensor& out) {
+  const int64_t N = state.size(0), O = weight.size(0);
+  const T* h_p = state.data_ptr<T>();
+  const T* w_p = weight.data_ptr<T>();
+  const T* b_p = bias.data_ptr<T>();
+  T* out_p = out.data_ptr<T>();
+  for (int64_t n = 0; n < N; ++n) {
+    const T* h = h_p + n * 2 * H;
+    for (int64_t o = 0; o < O; ++o) {
+      const T* w = w_p + o * H;
+      Vec<T> acc(T(0));
+      for_chunks<T>(H, [&](int64_t j, int count) {
+        acc = at::vec::fmadd(Vec<T>::loadu(h + j, count), Vec<T>::loadu(w + j, count), acc);
+      });
+      T lanes[Vec<T>::size()];
+      acc.store(lanes);
+      T sum = b_p[o];
+      for (int64_t k = 0; k < Vec<T>::size(); ++k) sum += lanes[k];
+      out_p[n * O + o] = sum;
+    }
+  }
+}
+
 std::vector<Tensor> lstm_act(const Tensor& obs, const Tensor& slot_of, int64_t U, std::vector<int64_t> code_weights,
                              const Tensor& table, const Tensor& bias_ih, const Tensor& bias_hh, const Tensor& state,
                              const Tensor& starts, const c10::optional<Tensor>& start, const Tensor& weight_hh,
@@ -510,9 +535,19 @@ std::vector<Tensor> lstm_act(const Tensor& obs, const Tensor& slot_of, int64_t U
   AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "lstm_act", [&] {
     lstm_act_impl<scalar_t>(rows, table, bias, state, starts, start, weight_hh, gates, entering, new_state);
   });
-  const Tensor h = new_state.narrow(1, 0, H);
-  return {at::linear(h, actor_weight, actor_bias), at::linear(h, aux_weight, aux_bias),
-          at::linear(h, critic_weight, critic_bias).squeeze(-1), new_state};
+  // the heads: a few outputs per row, dot products here rather than three matrix-product calls
+  std::vector<Tensor> outputs;
+  for (const auto& head : {std::make_pair(actor_weight, actor_bias), std::make_pair(aux_weight, aux_bias),
+                           std::make_pair(critic_weight, critic_bias)}) {
+    TORCH_CHECK(head.first.dim() == 2 && head.first.size(1) == H && head.second.numel() == head.first.size(0),
+                "lstm_act: a head must be (outputs, H) with a bias of its outputs");
+    Tensor out = at::empty({N, head.first.size(0)}, table.options());
+    AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "lstm_act_head", [&] {
+      head_rows<scalar_t>(new_state, H, head.first, head.second, out);
+    });
+    outputs.push_back(out);
+  }
+  return {outputs[0], outputs[1], outputs[2].squeeze(-1), new_state};
 }
 
 }  // namespace
