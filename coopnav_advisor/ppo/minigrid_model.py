@@ -28,7 +28,7 @@ PackedSequence, and acting faster than the dense input layer:
   contents than that use the 147 rows. Both tables are rebuilt when the parameters change (once
   per update). The whole acting step (those 49 rows' sum, the reset to the start state, the LSTM
   cell, the heads) runs as one compiled call where it can (``lstm_act`` in
-  ``recurrence_kernels.cpp``): 2x faster on a rollout's 20 rows, 1.2-1.4x on an evaluation.
+  ``recurrence_kernels.cpp``): 2.3x faster on a rollout's 20 rows, 1.1-1.3x on an evaluation.
 - The recurrence with episode resets runs in ``coopnav_advisor.ppo.recurrence.masked_lstm``, whose
   backward pass is hand-written.
 """
@@ -194,7 +194,7 @@ class MiniGridActorCritic(nn.Module):
 
     def _compiled_step(self, obs: torch.Tensor, state: torch.Tensor, starts: torch.Tensor):
         """``step`` without gradient in one compiled call (``recurrence_kernels.cpp``, ``lstm_act``):
-        the same equations up to float rounding, about 2x faster on a rollout's 20 rows. None
+        the same equations up to float rounding, about 2.3x faster on a rollout's 20 rows. None
         where it cannot run (no compiled loops, more distinct contents than ``content_table``
         folds, other dtypes or layouts)."""
         compiled = kernels.compiled()
