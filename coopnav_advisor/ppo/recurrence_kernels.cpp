@@ -84,6 +84,19 @@ Tensor step_view(const Tensor& x, int64_t t, int64_t K, int64_t B) {
 // reset) h_prev and c_prev, the activated gates, tanh(c); and returns the outputs h and the last c.
 
 template <typename T>
+struct Gates {
+  Vec<T> i, f, g, o;
+};
+
+// The activated gates (sigmoid i, sigmoid f, tanh g, sigmoid o) of units [j, j + count) of a row of
+// pre-activations in nn.LSTM's order.
+template <typename T>
+inline Gates<T> lstm_gates(const T* row, int64_t H, int64_t j, int count) {
+  return {sigmoid(Vec<T>::loadu(row + j, count)), sigmoid(Vec<T>::loadu(row + H + j, count)),
+          Vec<T>::loadu(row + 2 * H + j, count).tanh(), sigmoid(Vec<T>::loadu(row + 3 * H + j, count))};
+}
+
+template <typename T>
 void lstm_forward_impl(const Tensor& xw, const Tensor& h0, const Tensor& c0, const Tensor& keep,
                        const Tensor& weight_hh, const c10::optional<Tensor>& start, Tensor& out,
                        Tensor& c_last, Tensor& h_prev, Tensor& c_prev, Tensor& gates, Tensor& tanh_c) {
@@ -130,10 +143,7 @@ void lstm_forward_impl(const Tensor& xw, const Tensor& h0, const Tensor& c0, con
     for (int64_t n = 0; n < N; ++n) {
       T* row = gp + n * 4 * H;
       for_chunks<T>(H, [&](int64_t j, int count) {
-        const Vec<T> i = sigmoid(Vec<T>::loadu(row + j, count));
-        const Vec<T> f = sigmoid(Vec<T>::loadu(row + H + j, count));
-        const Vec<T> gg = Vec<T>::loadu(row + 2 * H + j, count).tanh();
-        const Vec<T> o = sigmoid(Vec<T>::loadu(row + 3 * H + j, count));
+        const auto [i, f, gg, o] = lstm_gates(row, H, j, count);
         i.store(row + j, count);
         f.store(row + H + j, count);
         gg.store(row + 2 * H + j, count);
@@ -463,10 +473,7 @@ void lstm_act_impl(const Tensor& rows, const Tensor& table, const Tensor& bias, 
     const T* c_in = entering_p + n * 2 * H + H;
     T* h_out = new_p + n * 2 * H;
     for_chunks<T>(H, [&](int64_t j, int count) {
-      const Vec<T> i = sigmoid(Vec<T>::loadu(row + j, count));
-      const Vec<T> f = sigmoid(Vec<T>::loadu(row + H + j, count));
-      const Vec<T> gg = Vec<T>::loadu(row + 2 * H + j, count).tanh();
-      const Vec<T> o = sigmoid(Vec<T>::loadu(row + 3 * H + j, count));
+      const auto [i, f, gg, o] = lstm_gates(row, H, j, count);
       const Vec<T> c = f * Vec<T>::loadu(c_in + j, count) + i * gg;
       c.store(h_out + H + j, count);
       (o * c.tanh()).store(h_out + j, count);
