@@ -264,12 +264,11 @@ def _gaps_markdown(gaps: list[dict[str, Any]], reps: int) -> str:
     if not gaps:
         return ""
     lines = ["# Mean reward over the shared draws at every evaluation", "",
-             "Ours minus the released runs of the same draws, the mean over the draws at each evaluation step "
-             f"with its 95% interval from {reps} paired-bootstrap resamples (bold: the interval does not hold 0), "
-             "then both means at our last evaluation. The released runs count at their evaluation nearest "
-             f"ours, within {STEP_TOLERANCE:.0%} of the run's length. A gap in the expected max that is there from the first "
-             "evaluation lies in the early, imitation-heavy part of training; one that opens later, in the rest.",
-             ""]
+             "Ours minus the released runs of the same draws: the mean over the draws at each evaluation "
+             f"step, with its 95% interval from {reps} paired-bootstrap resamples (bold: the interval does not "
+             "hold 0); then both means at our last evaluation. A released run counts at its evaluation "
+             f"nearest ours, within {STEP_TOLERANCE:.0%} of the run's length. A gap there from the first "
+             "evaluation on was made early in training; one that opens later, in the rest of it.", ""]
     for task in dict.fromkeys(row["task"] for row in gaps):
         rows = [r for r in gaps if r["task"] == task]
         steps = sorted({r["step"] for r in rows})
