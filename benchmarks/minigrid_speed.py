@@ -9,6 +9,8 @@ Prints, in one process and one torch thread:
      compiled and in Python (``grid.released_expert``), the views compiled and in numpy
      (``grid/crossing_views.cpp``); and following the expert's actions (short
      episodes, a new layout each, as late in training);
+  2b. the crossing model's acting step alone (``MiniGridActorCritic.step`` without gradient, on a
+     rollout's observations), compiled (``lstm_act``) and as the Python step;
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
      end-to-end environment steps per second and the implied time per 1M steps; as it runs, with
      the expert in Python, with the views in numpy, acting by the Python step instead of the
@@ -172,6 +174,29 @@ def _folded_rows_acting():
         yield
 
 
+def acting_step_speed(task: str, calls: int = 2000, num_envs: int = 20) -> tuple[int, float, float]:
+    """``model.step`` without gradient on a rollout's observations (``calls`` steps of ``num_envs``
+    envs), the model untrained."""
+    from coopnav_advisor.grid import make_batched
+    from coopnav_advisor.ppo import TrainConfig
+    from coopnav_advisor.ppo.ppo import build_run_model
+    from coopnav_advisor.ppo.rollout import RolloutCollector
+
+    cfg = TrainConfig(task=task, method="advisor").resolved()
+    torch.manual_seed(0)
+    model = build_run_model(cfg)
+    collector = RolloutCollector(make_batched(task, num_envs, seed=0, **cfg.env_kwargs()), model,
+                                 np.random.default_rng(0))
+    rollout = collector.collect(100, [0.0] * 100)
+
+    def loop():
+        with torch.no_grad():
+            state = rollout.state0
+            for k in range(calls):
+                state = model.step(rollout.obs[k % 100], state, rollout.starts[k % 100])[3]
+    return (calls * num_envs, *_timed(loop))
+
+
 def evaluation_speed(task: str, episodes: int = 200, with_expert: bool = False) -> tuple[int, float, float]:
     from coopnav_advisor.ppo import TrainConfig
     from coopnav_advisor.ppo.ppo import build_run_model, evaluate
@@ -228,6 +253,9 @@ def main() -> None:
     with _python_expert():
         rows.append(("BatchedCrossing, 20 envs, following the expert in Python",
                      batched_speed(args.task, args.env_steps, True, follow=True)))
+    rows.append(("MiniGridActorCritic.step, 20 envs, no gradient (env steps acted)", acting_step_speed(args.task)))
+    with _python_acting():
+        rows.append(("MiniGridActorCritic.step, the Python step (before lstm_act)", acting_step_speed(args.task)))
     rows.append((f"train() {args.method}, 20 envs x 100 steps, 4 epochs x 2 minibatches",
                  train_speed(args.task, args.train_steps, args.method)))
     with _python_expert():

@@ -170,21 +170,20 @@ def _crossing_rollout(task, start_state, steps=40, envs=12, seed=0):
 
 @pytest.mark.parametrize("task, start_state", [("wc_corrupt", "learned"), ("lc_once_switch", "zeros"),
                                                ("lc_corrupt", "learned")])
-def test_the_compiled_acting_step_matches_the_python_step(task, start_state, calls):
+def test_the_compiled_acting_step_matches_the_python_step(task, start_state):
     model, rollout = _crossing_rollout(task, start_state)
     g = torch.Generator().manual_seed(1)
     compiled_state = python_state = torch.randn(rollout.obs.shape[1], 2 * model.hidden, generator=g)
-    before = calls["lstm_act"]  # the rollout's own steps
     with torch.no_grad():
         for t in range(rollout.obs.shape[0]):
             starts = rollout.starts[t] | (torch.rand(rollout.obs.shape[1], generator=g) < 0.2)
-            *compiled, compiled_state = model.step(rollout.obs[t], compiled_state, starts)
+            acted = model._compiled_step(rollout.obs[t], compiled_state, starts)
+            assert acted is not None  # every step runs compiled, the first (no contents seen yet) included
+            *compiled, compiled_state = acted
             with kernels.python_loops():
                 *python, python_state = model.step(rollout.obs[t], python_state, starts)
             for a, b in zip([*compiled, compiled_state], [*python, python_state]):
                 torch.testing.assert_close(a, b, rtol=1e-5, atol=2e-6)
-    # every step ran compiled; a step that shows a content not seen before calls again once it has rows
-    assert rollout.obs.shape[0] <= calls["lstm_act"] - before <= rollout.obs.shape[0] + 4
 
 
 def test_the_acting_step_falls_back_where_the_content_table_cannot_fold(calls):
@@ -204,16 +203,28 @@ def test_the_acting_step_falls_back_where_the_content_table_cannot_fold(calls):
         torch.testing.assert_close(a, b)
 
 
-def test_the_acting_step_refuses_a_content_outside_the_vocabulary():
+@pytest.mark.parametrize("channel, value", [(0, 99), (2, 4), (1, -1)])
+def test_the_acting_step_refuses_a_cell_channel_outside_its_vocabulary(channel, value):
     from coopnav_advisor.ppo.minigrid_model import MiniGridActorCritic
 
     model = MiniGridActorCritic(num_actions=3)
     obs = torch.zeros(2, 7, 7, 3, dtype=torch.long)
     with torch.no_grad():
         model.step(obs, torch.zeros(2, 256), torch.ones(2, dtype=torch.bool))  # content (0, 0, 0) gets its rows
-        obs[1, 3, 3, 0] = 99
-        with pytest.raises(RuntimeError, match="outside the vocabulary"):
-            model.step(obs, torch.zeros(2, 256), torch.ones(2, dtype=torch.bool))
+        obs[1, 3, 3, channel] = value  # (0, 0, 4) would alias the valid code of (0, 1, 0)
+        with pytest.raises(RuntimeError, match=f"channel {channel} is {value}, outside its vocabulary"):
+            model._compiled_step(obs, torch.zeros(2, 256), torch.ones(2, dtype=torch.bool))
+
+
+def test_a_broadcast_state_or_an_empty_batch_runs_the_python_step(calls):
+    model, rollout = _crossing_rollout("wc_corrupt", "learned", steps=3)
+    obs, starts = rollout.obs[0], rollout.starts[0]
+    before = calls["lstm_act"]
+    with torch.no_grad():
+        assert model._compiled_step(obs, torch.zeros(1, 2 * model.hidden), starts) is None
+        assert model._compiled_step(obs[:0], torch.zeros(0, 2 * model.hidden), starts[:0]) is None
+        logits = model.step(obs, torch.zeros(1, 2 * model.hidden), starts)[0]  # reset_state broadcasts
+    assert logits.shape == (obs.shape[0], 3) and calls["lstm_act"] == before
 
 
 def test_a_step_with_gradient_runs_the_python_step(calls):

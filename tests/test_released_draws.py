@@ -121,8 +121,10 @@ def test_mean_gaps_pair_each_evaluation_with_the_released_one_nearest_it():
     from coopnav_advisor.experiments.report import Group
 
     n = 12
-    ours = {f"t{k}": [(150_000, 0.1 * k), (300_000, 0.1 * k + 0.2)] for k in range(n)}
-    group = Group("wc_corrupt", "wc_corrupt", "advisor", ours, {f"t{k}": k for k in range(n)})
+    # trial ids that sort unlike their draws, inserted out of draw order: the pairing must go by draw
+    order = np.random.default_rng(0).permutation(n)
+    ours = {f"t{n - k:02d}": [(150_000, 0.1 * k), (300_000, 0.1 * k + 0.2)] for k in order}
+    group = Group("wc_corrupt", "wc_corrupt", "advisor", ours, {f"t{n - k:02d}": int(k) for k in order})
     # the released runs evaluate a rollout later (152k, 302k), as on PoisonedDoors, and end level
     runs = {k: ReleasedRun("wc_corrupt", "advisor", k, {}, (152_000, 302_000), (0.1 * k, 0.1 * k)) for k in range(n)}
     first, last = mean_gaps([group], {("wc_corrupt", "advisor"): runs}, m=10, reps=200)

@@ -74,8 +74,8 @@ RELEASED_DRAWS = 50
 APART = 0.05
 
 #: An evaluation of ours and one of the released run count as the same when their steps differ by at
-#: most this share of the run (a rollout or two: the released PoisonedDoors runs evaluate at 152k and
-#: 302k where ours do at 150k and 300k).
+#: most this share of the run (a rollout or two: on PoisonedDoors ours evaluate at 150k and 226k, the
+#: released runs at 152k and 228k, and some of them at 302k where ours do at 300k).
 STEP_TOLERANCE = 0.02
 
 #: Differences below this are float rounding (two equal sets of rewards, summed in another order).
@@ -172,7 +172,7 @@ def compare(groups: Sequence[Group], released: dict[tuple[str, str], dict[int, R
         if not runs:
             continue
         shared = _shared(group, runs)
-        draws = sorted(shared.draws.values())  # final_rewards' order
+        draws = shared.ordered_draws()
         ours = shared.final_rewards()
         theirs = np.array([runs[draw].final for draw in draws])
         for draw, a, b in zip(draws, ours, theirs):
@@ -209,7 +209,7 @@ def mean_gaps(groups: Sequence[Group], released: dict[tuple[str, str], dict[int,
         if shared.n < m:
             continue
         steps, table = shared.rewards_at_steps()
-        draws = sorted(shared.draws.values())  # rewards_at_steps' row order
+        draws = shared.ordered_draws()
         for j, step in enumerate(steps):
             theirs = [_reward_near(runs[d], int(step), STEP_TOLERANCE * int(steps[-1])) for d in draws]
             if None in theirs:
@@ -266,14 +266,14 @@ def _gaps_markdown(gaps: list[dict[str, Any]], reps: int) -> str:
     lines = ["# Mean reward over the shared draws at every evaluation", "",
              "Ours minus the released runs of the same draws: the mean over the draws at each evaluation "
              f"step, with its 95% interval from {reps} paired-bootstrap resamples (bold: the interval does not "
-             "hold 0); then both means at our last evaluation. A released run counts at its evaluation "
-             f"nearest ours, within {STEP_TOLERANCE:.0%} of the run's length. A gap there from the first "
-             "evaluation on was made early in training; one that opens later, in the rest of it.", ""]
+             "hold 0); then both means at the last of these evaluations. A released run counts at its "
+             f"evaluation nearest ours, within {STEP_TOLERANCE:.0%} of the run's length. A gap there from the "
+             "first evaluation on was made early in training; one that opens later, in the rest of it.", ""]
     for task in dict.fromkeys(row["task"] for row in gaps):
         rows = [r for r in gaps if r["task"] == task]
         steps = sorted({r["step"] for r in rows})
         lines += [f"## {TASK_TITLES.get(task, task)}", "",
-                  "| routine | n | " + " | ".join(f"{step / 1000:g}k" for step in steps) + " | ours, mean | released, mean |",
+                  "| routine | n | " + " | ".join(map(_steps_label, steps)) + " | ours, mean | released, mean |",
                   "|---|---|" + "---|" * (len(steps) + 2)]
         for routine in dict.fromkeys(r["routine"] for r in rows):
             by_step = {r["step"]: r for r in rows if r["routine"] == routine}
@@ -290,6 +290,10 @@ def _gaps_markdown(gaps: list[dict[str, Any]], reps: int) -> str:
                          + f" | {last['ours']:.3f} | {last['released']:.3f} |")
         lines.append("")
     return "\n".join(lines)
+
+
+def _steps_label(step: int) -> str:
+    return f"{step / 1e6:g}M" if step >= 1_000_000 else f"{step / 1000:g}k"
 
 
 def plot_scatter(pairs: list[dict[str, Any]], path: str | Path) -> Path:
@@ -394,7 +398,8 @@ def write_comparison(groups: Sequence[Group], released_csv: str | Path, dest: st
     written = [dest / "released_comparison.md"]
     for name, rows in (("released_comparison.csv", summary), ("released_pairs.csv", pairs),
                        ("released_mean_gaps.csv", gaps)):
-        if not rows:
+        if not rows:  # nothing to write (no shared evaluation steps): no file left from an earlier report
+            (dest / name).unlink(missing_ok=True)
             continue
         with open(dest / name, "w", newline="") as f:
             writer = csv.DictWriter(f, list(rows[0]), lineterminator="\n")

@@ -73,6 +73,10 @@ class Group:
         """The last evaluation's reward of every trial, in draw order."""
         return np.array([self.curves[t][-1][1] for t in self._order()])
 
+    def ordered_draws(self) -> list:
+        """Every trial's draw, in the row order of ``final_rewards`` and ``rewards_at_steps``."""
+        return [self.draws[t] for t in self._order()]
+
     def _order(self) -> list[str]:
         return sorted(self.curves, key=lambda t: (self.draws[t] if self.draws[t] != "" else -1, t))
 

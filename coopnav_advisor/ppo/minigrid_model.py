@@ -144,7 +144,7 @@ class MiniGridActorCritic(nn.Module):
         """
         if not self._add_contents(code):
             return None, None
-        table, cell_rows = self._content_rows()
+        table, cell_rows = self._current_content_table()
         return table, self._slot_of[code] + cell_rows
 
     def _add_contents(self, code: torch.Tensor) -> bool:
@@ -160,8 +160,9 @@ class MiniGridActorCritic(nn.Module):
             self._content = None
         return True
 
-    def _content_rows(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``content_table``'s table for the contents seen so far, and each cell's first row (c x U)."""
+    def _current_content_table(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``content_table``'s table for the contents seen so far, and the index of each cell's
+        first row in it (c x U)."""
         folded = self.folded_table()
         cells, U = self.folded_offsets.numel() // 3, len(self._contents)
         if self._content is None or self._content[0] is not folded:
@@ -198,15 +199,17 @@ class MiniGridActorCritic(nn.Module):
         where it cannot run (no compiled loops, more distinct contents than ``content_table``
         folds, other dtypes or layouts)."""
         compiled = kernels.compiled()
+        N = obs.shape[0]
         if (compiled is None or state.dtype != torch.float32 or obs.dtype != torch.int64 or starts.dtype != torch.bool
-                or not (state.is_contiguous() and obs.is_contiguous() and starts.is_contiguous())):
-            return None
+                or not (state.is_contiguous() and obs.is_contiguous() and starts.is_contiguous())
+                or N == 0 or state.shape != (N, 2 * self.hidden) or starts.shape != (N,)):
+            return None  # a broadcast state or an empty batch: the Python step
         lstm = self.lstm
         for attempt in range(2):
             if len(self._contents):
-                table, _ = self._content_rows()
+                table, _ = self._current_content_table()
                 acted = compiled.lstm_act(
-                    obs, self._slot_of, len(self._contents), _CODE_WEIGHTS.tolist(), table, lstm.bias_ih_l0,
+                    obs, self._slot_of, len(self._contents), list(OBS_VOCAB), table, lstm.bias_ih_l0,
                     lstm.bias_hh_l0, state, starts, self.start_state, lstm.weight_hh_l0, self.actor.weight,
                     self.actor.bias, self.aux_actor.weight, self.aux_actor.bias, self.critic.weight, self.critic.bias)
                 if acted:

@@ -325,8 +325,8 @@ def train(config: TrainConfig, *, resume: bool = False) -> dict[str, Any]:
             metrics_log.write(row)
             if writer is not None:
                 write_scalars(writer, "update", row, step)
-            stopped_early = optimal_length is not None and _stops_early(counters, stages, k, stage, lengths, step,
-                                                                      stop_interval, optimal_length)
+            stopped_early = optimal_length is not None and _update_early_stop(
+                counters, stages, k, stage, lengths, step, stop_interval, optimal_length)
             finished = stopped_early or counters["update"] == num_updates
             eval_due, ckpt_due = advance_schedules(counters, step, cfg)
             if not finished:  # the final evaluation and checkpoint come after the loop
@@ -430,11 +430,12 @@ def _learn(model, optimizer, rollout, stage_plan, stage, settings: UpdateSetting
     return stats
 
 
-def _stops_early(counters: dict[str, Any], stages, k: int, stage, lengths: list, step: int, interval: int,
-                 optimal_length: float) -> bool:
-    """The released early stop after an update of stage ``k``: it watches the student's own
-    episodes (no teacher forcing) in the run's last stage; its refresh clock runs through every
-    stage, as the released logging interval does, and a new stage starts with an empty memory."""
+def _update_early_stop(counters: dict[str, Any], stages, k: int, stage, lengths: list, step: int, interval: int,
+                       optimal_length: float) -> bool:
+    """The released early stop after an update of stage ``k``: updates its memory in ``counters``
+    and says whether the run stops now. It watches the student's own episodes (no teacher
+    forcing) in the run's last stage; its refresh clock runs through every stage, as the released
+    logging interval does, and a new stage starts with an empty memory."""
     watched = k == len(stages) - 1 and stage.teacher_forcing == 0.0
     near = near_optimal(counters["early_stop"], lengths if watched else [], step, interval, optimal_length)
     if stage_index(stages, step)[0] != k:

@@ -401,18 +401,22 @@ std::vector<Tensor> gru_backward(const Tensor& grad_out, const Tensor& entering,
 // h, c) is reset to the start state (or zeros) where an episode starts; then the LSTM cell and the
 // three heads. Returns logits, auxiliary logits, value and the new state.
 
-// rows (N, cells): cell c of observation n selects table row c * U + slot; false if a slot is -1.
-bool content_rows(const Tensor& obs, const Tensor& slot_of, int64_t U, const std::vector<int64_t>& code_weights,
-                  Tensor& rows) {
-  const int64_t N = rows.size(0), cells = rows.size(1), codes = slot_of.numel();
+// rows (N, cells): cell c of observation n selects table row c * U + slot, where slot is slot_of
+// of the cell's content code (type, colour, state with vocabularies vocab[0..2]); false if a slot is
+// -1 (a content not seen yet).
+bool content_row_indices(const Tensor& obs, const Tensor& slot_of, int64_t U, const std::vector<int64_t>& vocab,
+                         Tensor& rows) {
+  const int64_t N = rows.size(0), cells = rows.size(1);
   const int64_t* obs_p = obs.data_ptr<int64_t>();
   const int64_t* slot_p = slot_of.data_ptr<int64_t>();
   int64_t* rows_p = rows.data_ptr<int64_t>();
   for (int64_t i = 0; i < N * cells; ++i) {
     const int64_t* o = obs_p + 3 * i;
-    const int64_t code = o[0] * code_weights[0] + o[1] * code_weights[1] + o[2] * code_weights[2];
-    TORCH_CHECK(code >= 0 && code < codes, "lstm_act: a cell content is outside the vocabulary");
-    const int64_t slot = slot_p[code];
+    for (int k = 0; k < 3; ++k) {
+      TORCH_CHECK(o[k] >= 0 && o[k] < vocab[k], "lstm_act: a cell's channel ", k, " is ", o[k],
+                  ", outside its vocabulary of ", vocab[k]);
+    }
+    const int64_t slot = slot_p[(o[0] * vocab[1] + o[1]) * vocab[2] + o[2]];
     TORCH_CHECK(slot < U, "lstm_act: a content slot is outside the table");
     if (slot < 0) return false;
     rows_p[i] = (i % cells) * U + slot;
@@ -506,7 +510,7 @@ void head_rows(const Tensor& state, int64_t H, const Tensor& weight, const Tenso
   }
 }
 
-std::vector<Tensor> lstm_act(const Tensor& obs, const Tensor& slot_of, int64_t U, std::vector<int64_t> code_weights,
+std::vector<Tensor> lstm_act(const Tensor& obs, const Tensor& slot_of, int64_t U, std::vector<int64_t> vocab,
                              const Tensor& table, const Tensor& bias_ih, const Tensor& bias_hh, const Tensor& state,
                              const Tensor& starts, const c10::optional<Tensor>& start, const Tensor& weight_hh,
                              const Tensor& actor_weight, const Tensor& actor_bias, const Tensor& aux_weight,
@@ -521,7 +525,9 @@ std::vector<Tensor> lstm_act(const Tensor& obs, const Tensor& slot_of, int64_t U
   }
   TORCH_CHECK(starts.device().is_cpu() && starts.is_contiguous() && starts.scalar_type() == at::kBool,
               "lstm_act: starts must be a contiguous bool CPU tensor");
-  TORCH_CHECK(code_weights.size() == 3, "lstm_act: code_weights must hold 3 numbers");
+  TORCH_CHECK(vocab.size() == 3 && vocab[0] > 0 && vocab[1] > 0 && vocab[2] > 0 &&
+              slot_of.numel() == vocab[0] * vocab[1] * vocab[2], "lstm_act: vocab must hold the 3 channels' "
+              "sizes, and slot_of one entry per content code");
   TORCH_CHECK(weight_hh.dim() == 2 && weight_hh.size(0) == 4 * weight_hh.size(1) && weight_hh.size(1) > 0,
               "lstm_act: weight_hh must be (4H, H)");
   const int64_t H = weight_hh.size(1), N = obs.size(0);
@@ -535,7 +541,7 @@ std::vector<Tensor> lstm_act(const Tensor& obs, const Tensor& slot_of, int64_t U
   check_numel("lstm_act", "bias_hh", bias_hh, 4 * H);
   if (start.has_value()) check_numel("lstm_act", "start", *start, H);
   Tensor rows = at::empty({N, cells}, obs.options());
-  if (!content_rows(obs, slot_of, U, code_weights, rows)) return {};
+  if (!content_row_indices(obs, slot_of, U, vocab, rows)) return {};
   Tensor bias = bias_ih + bias_hh;  // as the Python step: the two biases summed, then added to the rows' sum
   Tensor gates = at::empty({N, 4 * H}, table.options()), entering = at::empty({N, 2 * H}, table.options());
   Tensor new_state = at::empty({N, 2 * H}, table.options());
