@@ -205,18 +205,20 @@ class MiniGridActorCritic(nn.Module):
                 or N == 0 or state.shape != (N, 2 * self.hidden) or starts.shape != (N,)):
             return None  # a broadcast state or an empty batch: the Python step
         lstm = self.lstm
-        for attempt in range(2):
-            if len(self._contents):
-                table, _ = self._current_content_table()
-                acted = compiled.lstm_act(
-                    obs, self._slot_of, len(self._contents), list(OBS_VOCAB), table, lstm.bias_ih_l0,
-                    lstm.bias_hh_l0, state, starts, self.start_state, lstm.weight_hh_l0, self.actor.weight,
-                    self.actor.bias, self.aux_actor.weight, self.aux_actor.bias, self.critic.weight, self.critic.bias)
-                if acted:
-                    return tuple(acted)
-            if attempt == 0 and not self._add_contents(cell_codes(obs)):  # new contents: give them rows
+
+        def act() -> list:  # empty where a cell shows a content that has no rows yet
+            table, _ = self._current_content_table()
+            return compiled.lstm_act(
+                obs, self._slot_of, len(self._contents), list(OBS_VOCAB), table, lstm.bias_ih_l0, lstm.bias_hh_l0,
+                state, starts, self.start_state, lstm.weight_hh_l0, self.actor.weight, self.actor.bias,
+                self.aux_actor.weight, self.aux_actor.bias, self.critic.weight, self.critic.bias)
+
+        acted = act() if len(self._contents) else []
+        if not acted:
+            if not self._add_contents(cell_codes(obs)):  # more contents than the table folds
                 return None
-        return None
+            acted = act()
+        return tuple(acted) if acted else None
 
     def unroll(self, obs: torch.Tensor, starts: torch.Tensor, state: torch.Tensor, return_state: bool = False):
         h, c = self._run(obs, starts, state)
