@@ -60,7 +60,7 @@ class ReportOptions:
     eval_sampling: Optional[str] = field(default=None, metadata={
         "cli": {"choices": ("shared", "per_run")},
         "help": "Lighthouse: re-test every run's final checkpoint with this evaluation sampling "
-                "(per_run: a stream of each run's own, as the released test) and count those"})
+                "(per_run: a stream of each run's own, so that runs pass or fail independently) and count those"})
     released: Optional[str] = None  # grid sweeps: set each draw beside the released search's run of it (released_draws.csv)
 
 

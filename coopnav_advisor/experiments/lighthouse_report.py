@@ -21,8 +21,10 @@ Only finished trials count; a cell lists how many it has.
 ``eval_sampling`` (``advisor-sweep report DIR --eval-sampling per_run``) tests every finished run's
 final checkpoint again, on the same validation episodes, with that evaluation sampling
 (``ppo.ppo.sampling_seed``), and counts those lengths instead of the runs' own last evaluations. Its
-use: a sweep trained with the shared sampling stream, counted as the released test counts, one
-stream per run. Training does not depend on the evaluation's samples, so this is what the same
+use: a sweep trained with the shared sampling stream, counted with one stream per run, so that
+its runs pass or fail independently (on one stream, near-deterministic students get stuck on the
+same episodes together; the released tester shares one stream across its runs, with the same
+chance per run). Training does not depend on the evaluation's samples, so this is what the same
 sweep run with ``eval_sampling = "per_run"`` would report. The tests are kept in
 ``DIR/final_tests_<eval_sampling>.csv`` as they finish, each with the sampling seed it used; a
 rerun reads back the rows whose seed is still the one ``sampling_seed`` gives.

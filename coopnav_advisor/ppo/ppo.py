@@ -82,11 +82,11 @@ def sampling_seed(eval_sampling: str, run_seed: int) -> int:
     """The seed of the evaluation's action-sampling stream for a run seeded ``run_seed``.
 
     "shared": ``VALIDATION_SEED`` for every run, so the routines of a sweep are compared on common
-    random numbers (the same episodes and the same samples). "per_run": a stream drawn from the
-    run's seed (runs that share a seed share it), as the released code's test samples from each
-    run's generator; use it where runs are counted one by one (Table A.1's share of runs near
-    optimal), since shared samples make near-deterministic students fail or pass on the same
-    episodes together.
+    random numbers (the same episodes and the same samples; the released tester also samples
+    every run from one stream, torch seeded with 12345). "per_run": a stream drawn from the run's
+    seed (runs that share a seed share it); use it where runs are counted one by one (Table A.1's
+    share of runs near optimal), since shared samples make near-deterministic students fail or
+    pass on the same episodes together.
     """
     if eval_sampling == "shared":
         return VALIDATION_SEED

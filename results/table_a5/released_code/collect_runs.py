@@ -1,13 +1,17 @@
 """Collect the test results of released-code runs into one CSV, beside their published runs.
 
     python results/table_a5/released_code/collect_runs.py $RELEASED_ROOT/runs \
-        --machine "AMD EPYC, 2 cores" --exclude smoke > results/table_a5/released_code/runs.csv
+        --machine "AMD EPYC (AVX2), 2 cores" --exclude smoke \
+        > results/table_a5/released_code/runs.csv
 
 Run it from the checkout, with this project installed. A run directory is one made by
 ``run_released.sh``. Each test of a checkpoint (``metrics/**/metrics__test_*.json``) is one row.
 The row gives the run's routine, draw and seed, read from its first training log, and the
 published run's reward at the same step (``../released_draws.csv``). The draw is the one whose
-hyperparameters equal the run's. Directories without a test are left out.
+hyperparameters equal the run's. ``tested_with`` is the number of checkpoints its tester tested, one
+after another (1: this one alone; ``test_all_ckpts.sh``: all of the run's), ``test_position`` this
+one's place among them; the tester's action samples go on from one checkpoint to the next.
+Directories without a test are left out.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ from coopnav_advisor.experiments.released import RELEASED_ENVS, RELEASED_EXP_TYP
 
 DRAWS_CSV = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "released_draws.csv")
 FIELDS = ["run", "task", "routine", "draw", "lr", "alpha", "stage_split", "seed", "training_steps",
-          "test_tasks", "reward", "success", "ep_length", "published_reward", "machine"]
+          "test_tasks", "tested_with", "test_position", "reward", "success", "ep_length", "published_reward",
+          "machine"]
 _TASK_OF = {env: task for task, env in RELEASED_ENVS.items()}
 _ROUTINE_OF = {exp: routine for routine, exp in RELEASED_EXP_TYPES.items()}
 
@@ -61,18 +66,19 @@ def rows(runs_root: str, machine: str, exclude: tuple[str, ...] = ()) -> list[di
         published = dict(zip(draws[0].steps, draws[0].rewards)) if len(draws) == 1 else {}
         tests = glob.glob(os.path.join(run_dir, "metrics", "**", "metrics__test_*.json"), recursive=True)
         for path in tests:
-            for result in json.load(open(path)):
+            results = json.load(open(path))
+            for position, result in enumerate(results, 1):
                 step = int(result["training_steps"])
                 out.append({
                     "run": os.path.basename(os.path.normpath(run_dir)), "task": task, "routine": routine,
                     "draw": draws[0].draw if len(draws) == 1 else "", "lr": lr, "alpha": alpha or "",
                     "stage_split": split or "", "seed": seed, "training_steps": step,
-                    "test_tasks": len(result["tasks"]),
+                    "test_tasks": len(result["tasks"]), "tested_with": len(results), "test_position": position,
                     "reward": round(result["reward"], 6), "success": round(result["success"], 6),
                     "ep_length": round(result["ep_length"], 2),
                     "published_reward": _published_at(published, step),
                     "machine": machine})
-    return sorted(out, key=lambda r: (r["routine"], r["draw"], r["seed"], r["training_steps"]))
+    return sorted(out, key=lambda r: (r["routine"], r["draw"], r["seed"], r["tested_with"], r["training_steps"]))
 
 
 def _published_at(published: dict[int, float], step: int) -> float | str:

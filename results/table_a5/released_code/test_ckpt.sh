@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Test one given checkpoint of a released run: test_ckpt.sh EXP OUTDIR CKPT SEED (kwargs from OUTDIR/train_cmd.txt)
 set -euo pipefail
-EXP=$1; OUTDIR=$(cd "$2" && pwd); CKPT=$3; SEED=$4
+EXP=$1; OUTDIR=$(cd "$2" && pwd); CKPT=$(realpath "$3"); SEED=$4
 ROOT=${RELEASED_ROOT:-/work/released}
 source "$ROOT/venv/bin/activate"
 export PYTHONPATH="$ROOT/allenact:$ROOT/allenact/projects/advisor:${PYTHONPATH:-}"
