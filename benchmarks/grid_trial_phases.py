@@ -6,7 +6,9 @@ CPU clock (which moves less with other jobs on the machine than the wall clock):
     python benchmarks/grid_trial_phases.py --task wc_corrupt --method advisor --steps 100000
 
 The run evaluates once, at its end, on ``--eval-episodes`` validation episodes. The rest of the
-total is start-up (imports, compiling the extensions on a first run) and the run directory's files.
+total is building the model and envs (and a demo dataset, for the routines that read one) and
+writing the run directory. A compiled extension loads in the phase that first uses it; its
+compiler, on a first run, is a child process, which the CPU clock of this one does not count.
 """
 
 from __future__ import annotations
