@@ -49,11 +49,11 @@ def run_tests(sweep: Path, out: Path, streams: int) -> list[dict]:
         writer = csv.DictWriter(f, FIELDS, lineterminator="\n")
         if new_file:
             writer.writeheader()
-        loaded: dict[str, tuple] = {}
+        loaded_id = None
         for t, k in tqdm(sorted(todo, key=lambda tk: tk[0].trial_id), desc="tests"):
-            if t.trial_id not in loaded:  # the todo list is sorted by trial: one checkpoint in memory
-                loaded = {t.trial_id: load_checkpoint(sweep / plan.get("runs", "runs") / t.dir_name / "checkpoints" / "final.pt")}
-            model, cfg = loaded[t.trial_id]
+            if t.trial_id != loaded_id:  # sorted by trial: each checkpoint is loaded once
+                model, cfg = load_checkpoint(sweep / plan.get("runs", "runs") / t.dir_name / "checkpoints" / "final.pt")
+                loaded_id = t.trial_id
             result = evaluate(model, cfg.task, cfg.env_kwargs(validation=True), cfg.eval_episodes,
                               lighthouse_goals=cfg.lighthouse_test_goals, samples_seed=stream_seed(k))
             row = {"trial_id": t.trial_id, "routine": cfg.method, "world_radius": cfg.world_radius,
