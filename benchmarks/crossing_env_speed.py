@@ -32,12 +32,14 @@ from coopnav_advisor.grid import crossing
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def module_at(commit: str):
-    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:coopnav_advisor/grid/crossing.py"],
+def module_at(commit: str, path: str = "coopnav_advisor/grid/crossing.py"):
+    """The module at ``path`` of this checkout as it was at ``commit``, loaded beside the current one."""
+    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{commit}:{path}"],
                             check=True, capture_output=True, text=True).stdout
-    path = Path(tempfile.mkdtemp()) / "crossing_then.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location("crossing_then", path)
+    name = Path(path).stem + "_then"
+    file = Path(tempfile.mkdtemp()) / f"{name}.py"
+    file.write_text(source)
+    spec = importlib.util.spec_from_file_location(name, file)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

@@ -13,7 +13,8 @@ Prints, in one process and one torch thread:
      rollout's observations), compiled (``lstm_act``) and as the Python step;
   3. ``advisor-grid-train``'s loop (``train``) on the task, without its closing evaluation:
      end-to-end environment steps per second and the implied time per 1M steps; as it runs, with
-     the expert in Python, with the views in numpy, acting by the Python step instead of the
+     the expert in Python, with the views in numpy, with the update summing each view's input
+     rows by the one-hot product instead of the compiled ``rows_sum``, acting by the Python step instead of the
      compiled ``lstm_act``, acting by the 147 rows of the folded input table instead of the 49 of
      its per-content table, and acting through the dense input product (each as before those
      were written); with ``--method gail`` also with the
@@ -142,6 +143,16 @@ def _python_acting():
     return mock.patch.object(MiniGridActorCritic, "_compiled_step", lambda self, obs, state, starts: None)
 
 
+def _one_hot_input_rows():
+    """A context in which the crossing model's update (and GAIL's discriminator) sums each view's
+    input rows by the one-hot product, as before the compiled ``rows_sum``."""
+    from unittest import mock
+
+    from coopnav_advisor.ppo import minigrid_model
+
+    return mock.patch.object(minigrid_model, "sum_selected_rows", minigrid_model.one_hot_rows_sum)
+
+
 @contextlib.contextmanager
 def _dense_acting():
     """A context in which the MiniGrid model acts through the dense input product, as before
@@ -262,6 +273,9 @@ def main() -> None:
         rows.append((f"train() {args.method}, the expert in Python", train_speed(args.task, args.train_steps, args.method)))
     with _numpy_views():
         rows.append((f"train() {args.method}, the views in numpy", train_speed(args.task, args.train_steps, args.method)))
+    with _one_hot_input_rows():
+        rows.append((f"train() {args.method}, the update's input rows by the one-hot product",
+                     train_speed(args.task, args.train_steps, args.method)))
     with _python_acting():
         rows.append((f"train() {args.method}, acting by the Python step (before lstm_act)",
                      train_speed(args.task, args.train_steps, args.method)))

@@ -250,3 +250,52 @@ def test_the_compiled_acting_step_follows_an_update():
     assert not torch.allclose(after[0], before)
     for a, b in zip(after, python):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=2e-6)
+
+
+def _selected_rows(N, k, R, G, dtype, seed):
+    """rows (N, k) into a table (R, G): random picks, some rows picked twice by one output row."""
+    g = torch.Generator().manual_seed(seed)
+    rows = torch.randint(0, R, (N, k), generator=g)
+    rows[::3, -1] = rows[::3, 0]  # the same table row twice in one sum
+    return rows, torch.randn(R, G, generator=g, dtype=dtype, requires_grad=True)
+
+
+@pytest.mark.parametrize("G", [64, 512, 37, 3])  # whole column blocks, and narrower ones
+def test_sum_selected_rows_matches_the_one_hot_product(G, calls):
+    from coopnav_advisor.ppo.minigrid_model import one_hot_rows_sum, sum_selected_rows
+
+    rows, table = _selected_rows(300, 49, 120, G, torch.float32, seed=G)
+    weights = torch.randn(300, G)
+    out = sum_selected_rows(rows, table)
+    (out * weights).sum().backward()
+    grad = table.grad.clone()
+    table.grad = None
+    want = one_hot_rows_sum(rows, table)
+    (want * weights).sum().backward()
+    assert calls["rows_sum"] == 1 and calls["rows_sum_backward"] == 1
+    torch.testing.assert_close(out, want, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(grad, table.grad, rtol=1e-5, atol=1e-5)
+
+
+def test_sum_selected_rows_gradient_is_exact(calls):
+    from coopnav_advisor.ppo.minigrid_model import sum_selected_rows
+
+    rows, table = _selected_rows(20, 5, 9, 70, torch.float64, seed=3)
+    assert torch.autograd.gradcheck(lambda t: sum_selected_rows(rows, t), (table,))
+    assert calls["rows_sum_backward"] > 0
+
+
+def test_sum_selected_rows_refuses_rows_outside_the_table():
+    from coopnav_advisor.ppo.minigrid_model import sum_selected_rows
+
+    rows, table = _selected_rows(4, 3, 5, 8, torch.float32, seed=4)
+    rows[2, 1] = 5
+    with pytest.raises(RuntimeError, match="rows selects table rows 0 to 5, outside the table's 5"):
+        sum_selected_rows(rows, table)
+
+
+def test_the_crossing_update_sums_its_input_rows_compiled(calls):
+    model, rollout = _crossing_rollout("lc_once_switch", "learned", steps=20, envs=20)  # 400 views: by contents
+    logits, _, _ = model.unroll(rollout.obs, rollout.starts, model.initial_state(rollout.obs.shape[1]))
+    logits.pow(2).sum().backward()
+    assert calls["rows_sum"] == 1 and calls["rows_sum_backward"] == 1

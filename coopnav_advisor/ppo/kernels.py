@@ -6,7 +6,9 @@ in arithmetic. ``recurrence_kernels.cpp`` runs the same equations with one matri
 or two fused, vectorised passes per step: 1.3-2.2x faster per recurrence, forward and backward,
 and 1.4-1.6x per PPO update on this project's 2-core machines (``benchmarks/recurrence_speed.py``).
 The Python loops stay as the reference and the fallback. The same extension holds the crossing
-model's acting step (``lstm_act``: ``MiniGridActorCritic.step`` without gradient in one call).
+model's acting step (``lstm_act``: ``MiniGridActorCritic.step`` without gradient in one call) and
+the sum of a view's input rows in an update (``rows_sum`` and its backward:
+``minigrid_model.sum_selected_rows``).
 
 How the extension is built, and how to turn it off (``COOPNAV_ADVISOR_KERNELS=0``,
 ``python_loops()``): ``coopnav_advisor.kernels``, of which this module is the recurrences' part.

@@ -17,8 +17,10 @@ PackedSequence, and acting faster than the dense input layer:
   ``W_ih[:, cell] @ embedding(cell's content)``. A crossing observation holds only a handful of
   distinct cell contents (unseen, empty, wall, lava, goal, lights out), so ``input_projection``
   computes one 4H-vector per (cell, distinct content) and sums the ones each observation uses, a
-  matrix product about 1176 / (49 x #contents) times smaller than the dense one. A small batch,
-  or one with too many distinct contents to gain (e.g. random test inputs), uses the dense product.
+  matrix product about 1176 / (49 x #contents) times smaller than the dense one, then sums the 49
+  rows each observation selects (``sum_selected_rows``: compiled, forward and backward, where the
+  compiled loops run; a one-hot product otherwise). A small batch, or one with too many distinct
+  contents to gain (e.g. random test inputs), uses the dense product.
 - Acting (no gradient: rollout steps, evaluation) folds the embeddings into the input layer:
   ``folded_table`` holds, per (cell, channel, value), the 4H-vector that value adds to the gate
   inputs, and an observation's gate inputs are one ``embedding_bag`` sum of the 147 rows its cells
@@ -38,6 +40,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.autograd.function import once_differentiable
 
 from coopnav_advisor.grid.crossing import OBS_VOCAB, VIEW
 from coopnav_advisor.ppo import kernels
@@ -45,7 +48,7 @@ from coopnav_advisor.ppo.models import add_policy_heads, add_start_state, init_l
 from coopnav_advisor.ppo.recurrence import lstm_cell, masked_lstm, reset_state
 
 __all__ = ["MiniGridActorCritic", "cell_gate_inputs", "cell_codes", "cell_contents", "load_released_weights",
-           "MAX_CONTENTS"]
+           "MAX_CONTENTS", "sum_selected_rows", "one_hot_rows_sum"]
 
 #: Distinct cell contents ``content_table`` folds (a crossing task shows about six); beyond them
 #: acting sums the 147 rows of ``folded_table``.
@@ -248,14 +251,47 @@ def cell_gate_inputs(obs: torch.Tensor, embed: nn.Embedding, offsets: torch.Tens
     contents = cell_contents(content_codes)
     if contents.shape[0] * cells * 2 > in_size:  # too many contents to gain
         return dense()
-    # per_cell[c, u] = weight[:, cell c] @ concat(embeddings of content u), c-major like the flatten
-    w = weight.view(-1, cells, in_size // cells).transpose(0, 1)  # (cells, G, 3 E)
-    per_cell = (w @ embed(contents + offsets).flatten(1).t()).transpose(1, 2)  # (cells, U, G)
+    # per_cell[g, c, u] = weight[g, cell c] @ concat(embeddings of content u): one product over the
+    # weight's own rows, whose gradient arrives in the weight's layout (no transposed copy of a
+    # contiguous weight; GAIL's, a slice of its GRU's input weight, is copied once)
     U = contents.shape[0]
-    uses = weight.new_zeros(N, cells * U)  # uses[n, c * U + u] = 1 if cell c of obs n holds content u
-    uses.view(N, cells, U).scatter_(2, which.view(N, cells, 1), 1.0)
-    flat = per_cell.reshape(cells * U, -1)
-    return uses @ flat if bias is None else torch.addmm(bias, uses, flat)
+    per_cell = weight.reshape(-1, in_size // cells) @ embed(contents + offsets).flatten(1).t()  # (G x cells, U)
+    flat = per_cell.view(-1, cells * U).t()  # (cells x U, G): row c * U + u, content u in cell c
+    out = sum_selected_rows(which + torch.arange(cells, device=obs.device) * U, flat)
+    return out if bias is None else out + bias
+
+
+def sum_selected_rows(rows: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
+    """(N, G): row n the sum of the rows of ``table`` (R, G) that ``rows`` (N, k) selects, with
+    ``table``'s gradient. By the compiled loops (``rows_sum`` in ``recurrence_kernels.cpp``) where
+    they run: on a crossing's update about 1/U of the arithmetic of the one-hot product
+    (``one_hot_rows_sum``, the reference and the fallback), for U distinct cell contents."""
+    compiled = kernels.compiled()
+    if compiled is None or table.dtype not in (torch.float32, torch.float64) or table.device.type != "cpu":
+        return one_hot_rows_sum(rows, table)
+    return _RowsSum.apply(rows.contiguous(), table, compiled)
+
+
+def one_hot_rows_sum(rows: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
+    """``sum_selected_rows`` as a product: a matrix of how often each observation selects each row,
+    times the table."""
+    uses = table.new_zeros(rows.shape[0], table.shape[0])
+    uses.scatter_add_(1, rows, torch.ones_like(rows, dtype=table.dtype))
+    return uses @ table
+
+
+class _RowsSum(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, rows: torch.Tensor, table: torch.Tensor, compiled) -> torch.Tensor:
+        ctx.save_for_backward(rows)
+        ctx.compiled, ctx.table_rows = compiled, table.shape[0]
+        return compiled.rows_sum(rows, table.contiguous())
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        (rows,) = ctx.saved_tensors
+        return None, ctx.compiled.rows_sum_backward(rows, grad.contiguous(), ctx.table_rows), None
 
 
 #: The released code's parameter names for our LSTM's (AllenAct's ``RNNStateEncoder``).

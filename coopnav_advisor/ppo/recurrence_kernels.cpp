@@ -1,5 +1,6 @@
-// Fused CPU loops for the recurrences of coopnav_advisor/ppo/recurrence.py (see kernels.py), and
-// the crossing model's acting step (MiniGridActorCritic.step without gradient, at the end).
+// Fused CPU loops for the recurrences of coopnav_advisor/ppo/recurrence.py (see kernels.py), the
+// sum of a crossing view's input rows in an update (rows_sum, minigrid_model.sum_selected_rows),
+// and the crossing model's acting step (MiniGridActorCritic.step without gradient, at the end).
 //
 // The Python loops there run about a dozen small tensor operations per time step, and on the
 // batches of a PPO minibatch (10-40 rows of 128-256 units) each operation costs more in dispatch
@@ -448,6 +449,124 @@ void gather_rows_sum(const Tensor& rows, const Tensor& table, const Tensor& bias
   }
 }
 
+// Blocks for rows_sum and its backward. The whole table (600 KB on a crossing) does not fit a
+// 512 KB L2 cache, so a pass row by row fetches it from L3 for every output row. Instead, for a
+// chunk of kRowChunk output rows (their indices about 100 KB), each block of kBlock vectors of
+// columns runs over the chunk: that block's slice of the table (about 300 rows of 256 bytes) stays
+// in cache, and the block of the output row being summed stays in registers.
+constexpr int kBlock = 8;
+constexpr int64_t kRowChunk = 256;
+
+// f(n0, n1, j0, width) over chunks [n0, n1) of N rows and, within each, blocks [j0, j0 + width) of
+// kBlock vectors of G columns; the last chunk and block may be smaller.
+template <typename T, typename F>
+inline void for_blocks(int64_t N, int64_t G, const F& f) {
+  constexpr int64_t width = kBlock * Vec<T>::size();
+  for (int64_t n0 = 0; n0 < N; n0 += kRowChunk) {
+    for (int64_t j0 = 0; j0 < G; j0 += width) f(n0, std::min(N, n0 + kRowChunk), j0, std::min(width, G - j0));
+  }
+}
+
+// out (N, G): row n the sum of the table rows that rows (N, R) selects, in order (R >= 1).
+template <typename T>
+void sum_selected_rows(const Tensor& rows, const Tensor& table, Tensor& out) {
+  const int64_t N = rows.size(0), R = rows.size(1), G = table.size(1);
+  const int64_t* rows_p = rows.data_ptr<int64_t>();
+  const T* table_p = table.data_ptr<T>();
+  T* out_p = out.data_ptr<T>();
+  constexpr int64_t V = Vec<T>::size();
+  for_blocks<T>(N, G, [&](int64_t n0, int64_t n1, int64_t j0, int64_t width) {
+    for (int64_t n = n0; n < n1; ++n) {
+      const int64_t* r = rows_p + n * R;
+      if (width == kBlock * V) {  // a full block: the running sum in registers
+        Vec<T> acc[kBlock];
+        for (int b = 0; b < kBlock; ++b) acc[b] = Vec<T>::loadu(table_p + r[0] * G + j0 + b * V);
+        for (int64_t k = 1; k < R; ++k) {
+          const T* src = table_p + r[k] * G + j0;
+          for (int b = 0; b < kBlock; ++b) acc[b] = acc[b] + Vec<T>::loadu(src + b * V);
+        }
+        for (int b = 0; b < kBlock; ++b) acc[b].store(out_p + n * G + j0 + b * V);
+        continue;
+      }
+      T* dst = out_p + n * G + j0;
+      std::copy(table_p + r[0] * G + j0, table_p + r[0] * G + j0 + width, dst);
+      for (int64_t k = 1; k < R; ++k) {
+        const T* src = table_p + r[k] * G + j0;
+        for_chunks<T>(width, [&](int64_t j, int count) {
+          (Vec<T>::loadu(dst + j, count) + Vec<T>::loadu(src + j, count)).store(dst + j, count);
+        });
+      }
+    }
+  });
+}
+
+// The backward of sum_selected_rows: grad_table (table rows, G) += each output row's gradient, at
+// every table row that output row summed (a row selected twice receives it twice).
+template <typename T>
+void scatter_rows_sum(const Tensor& rows, const Tensor& grad, Tensor& grad_table) {
+  const int64_t N = rows.size(0), R = rows.size(1), G = grad.size(1);
+  const int64_t* rows_p = rows.data_ptr<int64_t>();
+  const T* grad_p = grad.data_ptr<T>();
+  T* table_p = grad_table.data_ptr<T>();
+  constexpr int64_t V = Vec<T>::size();
+  for_blocks<T>(N, G, [&](int64_t n0, int64_t n1, int64_t j0, int64_t width) {
+    for (int64_t n = n0; n < n1; ++n) {
+      const T* g = grad_p + n * G + j0;
+      const int64_t* r = rows_p + n * R;
+      if (width == kBlock * V) {  // a full block: the gradient row in registers
+        Vec<T> gv[kBlock];
+        for (int b = 0; b < kBlock; ++b) gv[b] = Vec<T>::loadu(g + b * V);
+        for (int64_t k = 0; k < R; ++k) {
+          T* dst = table_p + r[k] * G + j0;
+          for (int b = 0; b < kBlock; ++b) (Vec<T>::loadu(dst + b * V) + gv[b]).store(dst + b * V);
+        }
+        continue;
+      }
+      for (int64_t k = 0; k < R; ++k) {
+        T* dst = table_p + r[k] * G + j0;
+        for_chunks<T>(width, [&](int64_t j, int count) {
+          (Vec<T>::loadu(dst + j, count) + Vec<T>::loadu(g + j, count)).store(dst + j, count);
+        });
+      }
+    }
+  });
+}
+
+void check_rows(const char* fn, const Tensor& rows, int64_t table_rows) {
+  TORCH_CHECK(rows.device().is_cpu() && rows.is_contiguous() && rows.scalar_type() == at::kLong && rows.dim() == 2,
+              fn, ": rows must be a contiguous (N, R) int64 CPU tensor");
+  if (rows.numel() == 0) return;
+  const int64_t low = rows.min().item<int64_t>(), high = rows.max().item<int64_t>();
+  TORCH_CHECK(low >= 0 && high < table_rows, fn, ": rows selects table rows ", low, " to ", high,
+              ", outside the table's ", table_rows);
+}
+
+// The update's input layer by cell contents (minigrid_model.cell_gate_inputs): out (N, G), row n
+// the sum of the table rows that rows (N, R) selects.
+Tensor rows_sum(const Tensor& rows, const Tensor& table) {
+  check_layout("rows_sum", {table});
+  TORCH_CHECK(table.dim() == 2, "rows_sum: the table must be (rows, G)");
+  check_rows("rows_sum", rows, table.size(0));
+  TORCH_CHECK(rows.size(1) > 0, "rows_sum: every output row must select at least one table row");
+  Tensor out = at::empty({rows.size(0), table.size(1)}, table.options());
+  AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "rows_sum", [&] {
+    sum_selected_rows<scalar_t>(rows, table, out);
+  });
+  return out;
+}
+
+// Its backward: the table's gradient (table_rows, G) from the output's gradient grad (N, G).
+Tensor rows_sum_backward(const Tensor& rows, const Tensor& grad, int64_t table_rows) {
+  check_layout("rows_sum_backward", {grad});
+  TORCH_CHECK(grad.dim() == 2 && grad.size(0) == rows.size(0), "rows_sum_backward: grad must be (N, G)");
+  check_rows("rows_sum_backward", rows, table_rows);
+  Tensor grad_table = at::zeros({table_rows, grad.size(1)}, grad.options());
+  AT_DISPATCH_FLOATING_TYPES(grad.scalar_type(), "rows_sum_backward", [&] {
+    scatter_rows_sum<scalar_t>(rows, grad, grad_table);
+  });
+  return grad_table;
+}
+
 template <typename T>
 void lstm_act_impl(const Tensor& rows, const Tensor& table, const Tensor& bias, const Tensor& state,
                    const Tensor& starts, const c10::optional<Tensor>& start, const Tensor& weight_hh,
@@ -570,5 +689,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("lstm_backward", &lstm_backward, "its backward: grad_gates, dh0, dc0, grad_entering");
   m.def("gru_forward", &gru_forward, "masked GRU over T steps: out, entering, gates, hidden_n");
   m.def("gru_backward", &gru_backward, "its backward: grad_gi, grad_gh, dh0");
+  m.def("rows_sum", &rows_sum, "each output row the sum of the table rows it selects");
+  m.def("rows_sum_backward", &rows_sum_backward, "its backward: the table's gradient");
   m.def("lstm_act", &lstm_act, "the crossing model's acting step: logits, aux logits, value, new state");
 }
