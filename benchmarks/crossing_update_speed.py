@@ -86,15 +86,14 @@ def cpu_ms(run, then, repeats: int) -> dict[str, list[float]]:
     """CPU ms of ``run`` with the input layer of ``then`` and of this checkout, alternating."""
     sides = {"then": then.cell_gate_inputs, "now": minigrid_model.cell_gate_inputs}
     times: dict[str, list[float]] = {side: [] for side in sides}
-    for _ in range(3):
-        run()  # first-call costs
-    for _ in range(repeats):
+    for repeat in range(-3, repeats):  # three rounds of first-call costs, untimed
         for side, layer in sides.items():
             with mock.patch.object(minigrid_model, "cell_gate_inputs", layer), \
                     mock.patch.object(gail, "cell_gate_inputs", layer):
                 start = time.process_time()
                 run()
-                times[side].append((time.process_time() - start) * 1e3)
+                if repeat >= 0:
+                    times[side].append((time.process_time() - start) * 1e3)
     return times
 
 

@@ -145,7 +145,9 @@ def _python_acting():
 
 def _one_hot_input_rows():
     """A context in which the crossing model's update (and GAIL's discriminator) sums each view's
-    input rows by the one-hot product, as before the compiled ``rows_sum``."""
+    input rows by the one-hot product, as before the compiled ``rows_sum`` (the per-content table
+    is still built as now, without the transposed weight copy of before:
+    ``crossing_update_speed.py`` times the earlier input layer whole)."""
     from unittest import mock
 
     from coopnav_advisor.ppo import minigrid_model

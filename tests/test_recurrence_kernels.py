@@ -260,12 +260,13 @@ def _selected_rows(N, k, R, G, dtype, seed):
     return rows, torch.randn(R, G, generator=g, dtype=dtype, requires_grad=True)
 
 
-@pytest.mark.parametrize("G", [64, 512, 37, 3])  # whole column blocks, and narrower ones
-def test_sum_selected_rows_matches_the_one_hot_product(G, calls):
+@pytest.mark.parametrize("G, dtype", [(64, torch.float32), (512, torch.float32), (37, torch.float32),
+                                      (3, torch.float32), (70, torch.float64)])  # whole blocks, narrower ones
+def test_sum_selected_rows_matches_the_one_hot_product(G, dtype, calls):
     from coopnav_advisor.ppo.minigrid_model import one_hot_rows_sum, sum_selected_rows
 
-    rows, table = _selected_rows(300, 49, 120, G, torch.float32, seed=G)
-    weights = torch.randn(300, G)
+    rows, table = _selected_rows(300, 49, 120, G, dtype, seed=G)
+    weights = torch.randn(300, G, dtype=dtype)
     out = sum_selected_rows(rows, table)
     (out * weights).sum().backward()
     grad = table.grad.clone()
@@ -290,8 +291,16 @@ def test_sum_selected_rows_refuses_rows_outside_the_table():
 
     rows, table = _selected_rows(4, 3, 5, 8, torch.float32, seed=4)
     rows[2, 1] = 5
-    with pytest.raises(RuntimeError, match="rows selects table rows 0 to 5, outside the table's 5"):
+    with pytest.raises(RuntimeError, match=r"rows selects table rows \d+ to 5, outside the table's 5"):
         sum_selected_rows(rows, table)
+
+
+def test_sum_selected_rows_of_no_views_or_no_rows_is_empty_or_zeros(calls):
+    from coopnav_advisor.ppo.minigrid_model import sum_selected_rows
+
+    rows, table = _selected_rows(4, 3, 5, 8, torch.float32, seed=5)
+    assert sum_selected_rows(rows[:0], table).shape == (0, 8)
+    assert torch.equal(sum_selected_rows(rows[:, :0], table), torch.zeros(4, 8))
 
 
 def test_the_crossing_update_sums_its_input_rows_compiled(calls):

@@ -262,12 +262,13 @@ def cell_gate_inputs(obs: torch.Tensor, embed: nn.Embedding, offsets: torch.Tens
 
 
 def sum_selected_rows(rows: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
-    """(N, G): row n the sum of the rows of ``table`` (R, G) that ``rows`` (N, k) selects, with
+    """(N, G): row n the sum of the R rows of ``table`` (T, G) that ``rows`` (N, R) selects, with
     ``table``'s gradient. By the compiled loops (``rows_sum`` in ``recurrence_kernels.cpp``) where
     they run: on a crossing's update about 1/U of the arithmetic of the one-hot product
     (``one_hot_rows_sum``, the reference and the fallback), for U distinct cell contents."""
     compiled = kernels.compiled()
-    if compiled is None or table.dtype not in (torch.float32, torch.float64) or table.device.type != "cpu":
+    if (compiled is None or table.dtype not in (torch.float32, torch.float64) or table.device.type != "cpu"
+            or rows.shape[1] == 0):  # no rows to sum: zeros, which the compiled loops do not make
         return one_hot_rows_sum(rows, table)
     return _RowsSum.apply(rows.contiguous(), table, compiled)
 

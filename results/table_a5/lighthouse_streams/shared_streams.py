@@ -81,7 +81,8 @@ def summary(rows: list[dict]) -> str:
         paper = TABLE_A1.get(routine, {}).get(i)
         # how often one stream lands where the paper's cell is, or farther from our mean
         beyond = "" if paper is None else (
-            f"{int(np.sum(shares <= paper))} of {len(shares)} at or below" if paper <= shares.mean()
+            f"{int(np.sum(shares == paper))} of {len(shares)} at the paper's" if paper == shares.mean()
+            else f"{int(np.sum(shares <= paper))} of {len(shares)} at or below" if paper < shares.mean()
             else f"{int(np.sum(shares >= paper))} of {len(shares)} at or above")
         lines.append(f"| {routine}, {i} | {'/'.join(map(str, sorted(runs)))} | {' '.join(f'{s:.2f}' for s in shares)} | "
                      f"{shares.mean():.3f} | {shares.min():.2f} - {shares.max():.2f} | {'' if paper is None else paper} | {beyond} |")
