@@ -425,30 +425,6 @@ bool content_row_indices(const Tensor& obs, const Tensor& slot_of, int64_t U, co
   return true;
 }
 
-template <typename T>
-void gather_rows_sum(const Tensor& rows, const Tensor& table, const Tensor& bias, Tensor& gates) {
-  const int64_t N = rows.size(0), R = rows.size(1), G = table.size(1);
-  const int64_t* rows_p = rows.data_ptr<int64_t>();
-  const T* table_p = table.data_ptr<T>();
-  const T* bias_p = bias.data_ptr<T>();
-  T* gates_p = gates.data_ptr<T>();
-  for (int64_t n = 0; n < N; ++n) {
-    T* out = gates_p + n * G;
-    const int64_t* r = rows_p + n * R;
-    // row by row, each read whole (the rows are far apart in the table), summed in embedding_bag's order
-    std::copy(table_p + r[0] * G, table_p + (r[0] + 1) * G, out);
-    for (int64_t k = 1; k < R; ++k) {
-      const T* src = table_p + r[k] * G;
-      for_chunks<T>(G, [&](int64_t j, int count) {
-        (Vec<T>::loadu(out + j, count) + Vec<T>::loadu(src + j, count)).store(out + j, count);
-      });
-    }
-    for_chunks<T>(G, [&](int64_t j, int count) {
-      (Vec<T>::loadu(out + j, count) + Vec<T>::loadu(bias_p + j, count)).store(out + j, count);
-    });
-  }
-}
-
 // Blocks for rows_sum and its backward. The whole table (600 KB on a crossing) does not fit a
 // 512 KB L2 cache, so a pass row by row fetches it from L3 for every output row. Instead, for a
 // chunk of kRowChunk output rows (their indices about 100 KB), each block of kBlock vectors of
@@ -542,7 +518,7 @@ void check_rows(const char* fn, const Tensor& rows, int64_t table_rows) {
 }
 
 // The update's input layer by cell contents (minigrid_model.cell_gate_inputs): out (N, G), row n
-// the sum of the table rows that rows (N, R) selects.
+// the sum of the table rows that rows (N, R) selects (the acting step's gate inputs use the same sum).
 Tensor rows_sum(const Tensor& rows, const Tensor& table) {
   check_layout("rows_sum", {table});
   TORCH_CHECK(table.dim() == 2, "rows_sum: the table must be (rows, G)");
@@ -572,7 +548,15 @@ void lstm_act_impl(const Tensor& rows, const Tensor& table, const Tensor& bias, 
                    const Tensor& starts, const c10::optional<Tensor>& start, const Tensor& weight_hh,
                    Tensor& gates, Tensor& entering, Tensor& new_state) {
   const int64_t N = state.size(0), H = weight_hh.size(1);
-  gather_rows_sum<T>(rows, table, bias, gates);
+  sum_selected_rows<T>(rows, table, gates);  // then the bias, as embedding_bag's sum is followed by it
+  const T* bias_p = bias.data_ptr<T>();
+  T* gates_p = gates.data_ptr<T>();
+  for (int64_t n = 0; n < N; ++n) {
+    T* out = gates_p + n * 4 * H;
+    for_chunks<T>(4 * H, [&](int64_t j, int count) {
+      (Vec<T>::loadu(out + j, count) + Vec<T>::loadu(bias_p + j, count)).store(out + j, count);
+    });
+  }
   const T* state_p = state.data_ptr<T>();
   const bool* starts_p = starts.data_ptr<bool>();
   const T* start_p = start.has_value() ? start->data_ptr<T>() : nullptr;
@@ -588,8 +572,7 @@ void lstm_act_impl(const Tensor& rows, const Tensor& table, const Tensor& bias, 
       std::fill(e, e + 2 * H, T(0));
     }
   }
-  at::addmm_out(gates, gates, entering.narrow(1, 0, H), weight_hh.t());
-  T* gates_p = gates.data_ptr<T>();
+  at::addmm_out(gates, gates, entering.narrow(1, 0, H), weight_hh.t());  // in place: gates_p stays valid
   T* new_p = new_state.data_ptr<T>();
   for (int64_t n = 0; n < N; ++n) {
     const T* row = gates_p + n * 4 * H;
