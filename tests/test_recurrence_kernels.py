@@ -260,22 +260,71 @@ def _selected_rows(N, k, R, G, dtype, seed):
     return rows, torch.randn(R, G, generator=g, dtype=dtype, requires_grad=True)
 
 
+def _sum_and_gradient(rows_sum, rows, table):
+    """rows_sum(rows, table) and the gradient of a fixed random projection of it by the table."""
+    weights = torch.randn(rows.shape[0], table.shape[1], generator=torch.Generator().manual_seed(0),
+                          dtype=torch.float64).to(table.dtype)
+    out = rows_sum(rows, table)
+    (out * weights).sum().backward()
+    return out.detach(), table.grad
+
+
+def _assert_close_to_rounding(got, exact):
+    """got equals the float64 reference to got's rounding: a table gradient entry sums 100-300 terms,
+    so its rounding is set by the largest entries, not by its own size."""
+    exact = exact.to(got.dtype)
+    scale = exact.abs().max().item()
+    eps = torch.finfo(got.dtype).eps
+    torch.testing.assert_close(got, exact, rtol=20 * eps, atol=20 * eps * scale)
+
+
 @pytest.mark.parametrize("G, dtype", [(64, torch.float32), (512, torch.float32), (37, torch.float32),
                                       (3, torch.float32), (70, torch.float64)])  # whole blocks, narrower ones
 def test_sum_selected_rows_matches_the_one_hot_product(G, dtype, calls):
     from coopnav_advisor.ppo.minigrid_model import one_hot_rows_sum, sum_selected_rows
 
     rows, table = _selected_rows(300, 49, 120, G, dtype, seed=G)
-    weights = torch.randn(300, G, dtype=dtype)
-    out = sum_selected_rows(rows, table)
-    (out * weights).sum().backward()
-    grad = table.grad.clone()
-    table.grad = None
-    want = one_hot_rows_sum(rows, table)
-    (want * weights).sum().backward()
+    out, grad = _sum_and_gradient(sum_selected_rows, rows, table)
+    want, want_grad = _sum_and_gradient(one_hot_rows_sum, rows, table.detach().double().requires_grad_())
     assert calls["rows_sum"] == 1 and calls["rows_sum_backward"] == 1
-    torch.testing.assert_close(out, want, rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(grad, table.grad, rtol=1e-5, atol=1e-5)
+    _assert_close_to_rounding(out, want)
+    _assert_close_to_rounding(grad, want_grad)
+
+
+def _cell_rows(N, cells, U, G, dtype, seed):
+    """rows (N, cells) as a crossing's update selects them, into a table (cells x U, G): cell c picks
+    row c * U + u, mostly its column's dominant u. Column 0 always picks the same row, column 1 has two
+    equally frequent rows, and output row 0 differs from the dominant rows nowhere."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.where(torch.rand(N, cells, generator=g) < 0.6, 2, torch.randint(0, U, (N, cells), generator=g))
+    u[:, 0] = 1
+    u[:, 1] = torch.arange(N) % 2
+    u[0] = u[1:].mode(dim=0).values
+    u[0, 1] = 0  # the first of column 1's two equally frequent rows
+    rows = u + torch.arange(cells) * U
+    return rows, torch.randn(cells * U, G, generator=g, dtype=dtype, requires_grad=True)
+
+
+@pytest.mark.parametrize("G, dtype", [(512, torch.float32), (37, torch.float32), (70, torch.float64)])
+def test_sum_selected_rows_by_dominant_rows_matches_the_one_hot_product(G, dtype, calls):
+    """Rows no two columns share (a crossing's) take the dominant rows' path of rows_sum."""
+    from coopnav_advisor.ppo.minigrid_model import one_hot_rows_sum, sum_selected_rows
+
+    rows, table = _cell_rows(300, 49, 5, G, dtype, seed=G)
+    out, grad = _sum_and_gradient(sum_selected_rows, rows, table)
+    want, want_grad = _sum_and_gradient(one_hot_rows_sum, rows, table.detach().double().requires_grad_())
+    assert calls["rows_sum"] == 1 and calls["rows_sum_backward"] == 1
+    _assert_close_to_rounding(out, want)
+    _assert_close_to_rounding(grad, want_grad)
+    assert torch.equal(grad[5 * torch.arange(49) + 4].abs().sum(1) == 0, (rows % 5 != 4).all(0))  # unused: 0
+
+
+def test_sum_selected_rows_by_dominant_rows_gradient_is_exact(calls):
+    from coopnav_advisor.ppo.minigrid_model import sum_selected_rows
+
+    rows, table = _cell_rows(12, 4, 3, 20, torch.float64, seed=6)
+    assert torch.autograd.gradcheck(lambda t: sum_selected_rows(rows, t), (table,))
+    assert calls["rows_sum_backward"] > 0
 
 
 def test_sum_selected_rows_gradient_is_exact(calls):

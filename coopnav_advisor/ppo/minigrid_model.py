@@ -265,7 +265,10 @@ def sum_selected_rows(rows: torch.Tensor, table: torch.Tensor) -> torch.Tensor:
     """(N, G): row n the sum of the R rows of ``table`` (T, G) that ``rows`` (N, R) selects, with
     ``table``'s gradient. By the compiled loops (``rows_sum`` in ``recurrence_kernels.cpp``) where
     they run: on a crossing's update about 1/U of the arithmetic of the one-hot product
-    (``one_hot_rows_sum``, the reference and the fallback), for U distinct cell contents."""
+    (``one_hot_rows_sum``, the reference and the fallback), for U distinct cell contents. Where no
+    table row is selected from two columns of ``rows`` (a crossing's table: cell c's rows are its
+    own), they sum only the cells that differ from their column's most frequent row, onto the sum
+    of those rows: about a third of a crossing minibatch's cells."""
     compiled = kernels.compiled()
     if (compiled is None or table.dtype not in (torch.float32, torch.float64) or table.device.type != "cpu"
             or rows.shape[1] == 0):  # no rows to sum: zeros, which the compiled loops do not make

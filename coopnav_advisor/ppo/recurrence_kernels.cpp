@@ -443,31 +443,31 @@ inline void for_blocks(int64_t N, int64_t G, const F& f) {
   }
 }
 
-// out (N, G): row n the sum of the table rows that rows (N, R) selects, in order (R >= 1).
-template <typename T>
-void sum_selected_rows(const Tensor& rows, const Tensor& table, Tensor& out) {
-  const int64_t N = rows.size(0), R = rows.size(1), G = table.size(1);
-  const int64_t* rows_p = rows.data_ptr<int64_t>();
-  const T* table_p = table.data_ptr<T>();
-  T* out_p = out.data_ptr<T>();
+// out (N, G): row n is the G-vector start(n) plus the table rows rows[k] for k in span(n) =
+// [first, last). Both the plain sum and the sum over the cells that differ from their dominant
+// rows (below) are this loop.
+template <typename T, typename Start, typename Span>
+void add_rows(int64_t N, int64_t G, const T* table_p, const int64_t* rows_p, const Start& start, const Span& span,
+              T* out_p) {
   constexpr int64_t V = Vec<T>::size();
   for_blocks<T>(N, G, [&](int64_t n0, int64_t n1, int64_t j0, int64_t width) {
     for (int64_t n = n0; n < n1; ++n) {
-      const int64_t* r = rows_p + n * R;
+      const T* first = start(n) + j0;
+      const auto [k0, k1] = span(n);
       if (width == kBlock * V) {  // a full block: the running sum in registers
         Vec<T> acc[kBlock];
-        for (int b = 0; b < kBlock; ++b) acc[b] = Vec<T>::loadu(table_p + r[0] * G + j0 + b * V);
-        for (int64_t k = 1; k < R; ++k) {
-          const T* src = table_p + r[k] * G + j0;
+        for (int b = 0; b < kBlock; ++b) acc[b] = Vec<T>::loadu(first + b * V);
+        for (int64_t k = k0; k < k1; ++k) {
+          const T* src = table_p + rows_p[k] * G + j0;
           for (int b = 0; b < kBlock; ++b) acc[b] = acc[b] + Vec<T>::loadu(src + b * V);
         }
         for (int b = 0; b < kBlock; ++b) acc[b].store(out_p + n * G + j0 + b * V);
         continue;
       }
       T* dst = out_p + n * G + j0;
-      std::copy(table_p + r[0] * G + j0, table_p + r[0] * G + j0 + width, dst);
-      for (int64_t k = 1; k < R; ++k) {
-        const T* src = table_p + r[k] * G + j0;
+      std::copy(first, first + width, dst);
+      for (int64_t k = k0; k < k1; ++k) {
+        const T* src = table_p + rows_p[k] * G + j0;
         for_chunks<T>(width, [&](int64_t j, int count) {
           (Vec<T>::loadu(dst + j, count) + Vec<T>::loadu(src + j, count)).store(dst + j, count);
         });
@@ -476,36 +476,131 @@ void sum_selected_rows(const Tensor& rows, const Tensor& table, Tensor& out) {
   });
 }
 
-// The backward of sum_selected_rows: grad_table (table rows, G) += each output row's gradient, at
-// every table row that output row summed (a row selected twice receives it twice).
-template <typename T>
-void scatter_rows_sum(const Tensor& rows, const Tensor& grad, Tensor& grad_table) {
-  const int64_t N = rows.size(0), R = rows.size(1), G = grad.size(1);
-  const int64_t* rows_p = rows.data_ptr<int64_t>();
-  const T* grad_p = grad.data_ptr<T>();
-  T* table_p = grad_table.data_ptr<T>();
+// The gradient of add_rows' sums: grad_table[rows[k]] += grad[n] for k in span(n) (a row selected
+// twice receives it twice).
+template <typename T, typename Span>
+void scatter_rows(int64_t N, int64_t G, const T* grad_p, const int64_t* rows_p, const Span& span, T* table_p) {
   constexpr int64_t V = Vec<T>::size();
   for_blocks<T>(N, G, [&](int64_t n0, int64_t n1, int64_t j0, int64_t width) {
     for (int64_t n = n0; n < n1; ++n) {
       const T* g = grad_p + n * G + j0;
-      const int64_t* r = rows_p + n * R;
+      const auto [k0, k1] = span(n);
       if (width == kBlock * V) {  // a full block: the gradient row in registers
         Vec<T> gv[kBlock];
         for (int b = 0; b < kBlock; ++b) gv[b] = Vec<T>::loadu(g + b * V);
-        for (int64_t k = 0; k < R; ++k) {
-          T* dst = table_p + r[k] * G + j0;
+        for (int64_t k = k0; k < k1; ++k) {
+          T* dst = table_p + rows_p[k] * G + j0;
           for (int b = 0; b < kBlock; ++b) (Vec<T>::loadu(dst + b * V) + gv[b]).store(dst + b * V);
         }
         continue;
       }
-      for (int64_t k = 0; k < R; ++k) {
-        T* dst = table_p + r[k] * G + j0;
+      for (int64_t k = k0; k < k1; ++k) {
+        T* dst = table_p + rows_p[k] * G + j0;
         for_chunks<T>(width, [&](int64_t j, int count) {
           (Vec<T>::loadu(dst + j, count) + Vec<T>::loadu(g + j, count)).store(dst + j, count);
         });
       }
     }
   });
+}
+
+// out (N, G): row n the sum of the table rows that rows (N, R) selects, in order (R >= 1).
+template <typename T>
+void sum_selected_rows(const Tensor& rows, const Tensor& table, Tensor& out) {
+  const int64_t R = rows.size(1);
+  const int64_t* rows_p = rows.data_ptr<int64_t>();
+  const T* table_p = table.data_ptr<T>();
+  const int64_t G = table.size(1);
+  add_rows<T>(rows.size(0), G, table_p, rows_p, [&](int64_t n) { return table_p + rows_p[n * R] * G; },
+              [&](int64_t n) { return std::pair<int64_t, int64_t>(n * R + 1, n * R + R); }, out.data_ptr<T>());
+}
+
+// Most cells of a crossing's views hold the same content from one view to the next (the walls
+// ahead, the floor beside the agent): in an update's minibatch some two thirds of the cells select
+// the row their column selects most often, its dominant row d_c. Where no table row is selected
+// from two columns (the crossing's table: row c * U + u belongs to cell c alone), out[n] =
+// base + sum over the cells that differ from their dominant row of (table[rows[n, c]] - table[d_c]),
+// base = the sum of the dominant rows, and the gradient follows the same few cells. DominantRows
+// finds d_c and the differing cells, output row by output row (exclusive false: a row is selected
+// from two columns, and the plain loops run).
+struct DominantRows {
+  bool exclusive = true;
+  std::vector<int64_t> column_of;  // (table rows) the column that selects a row, -1 if none
+  std::vector<int64_t> dominant;   // (R) each column's dominant row
+  std::vector<int64_t> offsets;    // (N + 1): output row n's differing cells are [offsets[n], offsets[n + 1])
+  std::vector<int64_t> differing;  // their table rows
+
+  DominantRows(const int64_t* rows, int64_t N, int64_t R, int64_t table_rows)
+      : column_of(table_rows, -1), dominant(R, -1), offsets(N + 1, 0) {
+    if (N == 0) {  // no dominant rows to find
+      exclusive = false;
+      return;
+    }
+    std::vector<int64_t> uses(table_rows, 0);
+    for (int64_t n = 0; n < N; ++n) {
+      for (int64_t c = 0; c < R; ++c) {
+        const int64_t r = rows[n * R + c];
+        if (column_of[r] != -1 && column_of[r] != c) {
+          exclusive = false;
+          return;
+        }
+        column_of[r] = c;
+        ++uses[r];
+      }
+    }
+    for (int64_t r = 0; r < table_rows; ++r) {  // the first of equally frequent rows
+      const int64_t c = column_of[r];
+      if (c >= 0 && (dominant[c] < 0 || uses[r] > uses[dominant[c]])) dominant[c] = r;
+    }
+    differing.reserve(N * R);
+    for (int64_t n = 0; n < N; ++n) {
+      for (int64_t c = 0; c < R; ++c) {
+        if (rows[n * R + c] != dominant[c]) differing.push_back(rows[n * R + c]);
+      }
+      offsets[n + 1] = static_cast<int64_t>(differing.size());
+    }
+  }
+
+  std::pair<int64_t, int64_t> span(int64_t n) const { return {offsets[n], offsets[n + 1]}; }
+};
+
+// sum_selected_rows over the differing cells: base plus rows of the differences table[r] - table[d_c].
+template <typename T>
+void sum_dominant_rows(const DominantRows& d, const Tensor& table, Tensor& out) {
+  const int64_t G = table.size(1), N = out.size(0);
+  const T* table_p = table.data_ptr<T>();
+  std::vector<T> base(G, T(0)), differences(table.numel(), T(0));
+  for (const int64_t r : d.dominant) {
+    for (int64_t j = 0; j < G; ++j) base[j] += table_p[r * G + j];
+  }
+  for (int64_t r = 0; r < table.size(0); ++r) {
+    if (d.column_of[r] < 0) continue;
+    const T* dominant_row = table_p + d.dominant[d.column_of[r]] * G;
+    for (int64_t j = 0; j < G; ++j) differences[r * G + j] = table_p[r * G + j] - dominant_row[j];
+  }
+  add_rows<T>(N, G, differences.data(), d.differing.data(), [&](int64_t) { return base.data(); },
+              [&](int64_t n) { return d.span(n); }, out.data_ptr<T>());
+}
+
+// Its gradient: each differing cell's row receives its output row's gradient; each dominant row
+// the gradient of every output row, less what its column's other rows received.
+template <typename T>
+void scatter_dominant_rows(const DominantRows& d, const Tensor& grad, Tensor& grad_table) {
+  const int64_t N = grad.size(0), G = grad.size(1);
+  const T* grad_p = grad.data_ptr<T>();
+  T* table_p = grad_table.data_ptr<T>();
+  scatter_rows<T>(N, G, grad_p, d.differing.data(), [&](int64_t n) { return d.span(n); }, table_p);
+  std::vector<T> total(G, T(0));
+  for (int64_t n = 0; n < N; ++n) {
+    for (int64_t j = 0; j < G; ++j) total[j] += grad_p[n * G + j];
+  }
+  for (const int64_t r : d.dominant) std::copy(total.begin(), total.end(), table_p + r * G);
+  for (int64_t r = 0; r < grad_table.size(0); ++r) {
+    const int64_t c = d.column_of[r];
+    if (c < 0 || d.dominant[c] == r) continue;
+    T* dominant_row = table_p + d.dominant[c] * G;
+    for (int64_t j = 0; j < G; ++j) dominant_row[j] -= table_p[r * G + j];
+  }
 }
 
 void check_rows(const char* fn, const Tensor& rows, int64_t table_rows) {
@@ -525,8 +620,13 @@ Tensor rows_sum(const Tensor& rows, const Tensor& table) {
   check_rows("rows_sum", rows, table.size(0));
   TORCH_CHECK(rows.size(1) > 0, "rows_sum: every output row must select at least one table row");
   Tensor out = at::empty({rows.size(0), table.size(1)}, table.options());
+  const DominantRows dominant(rows.data_ptr<int64_t>(), rows.size(0), rows.size(1), table.size(0));
   AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "rows_sum", [&] {
-    sum_selected_rows<scalar_t>(rows, table, out);
+    if (dominant.exclusive) {
+      sum_dominant_rows<scalar_t>(dominant, table, out);
+    } else {
+      sum_selected_rows<scalar_t>(rows, table, out);
+    }
   });
   return out;
 }
@@ -537,8 +637,16 @@ Tensor rows_sum_backward(const Tensor& rows, const Tensor& grad, int64_t table_r
   TORCH_CHECK(grad.dim() == 2 && grad.size(0) == rows.size(0), "rows_sum_backward: grad must be (N, G)");
   check_rows("rows_sum_backward", rows, table_rows);
   Tensor grad_table = at::zeros({table_rows, grad.size(1)}, grad.options());
+  const int64_t N = rows.size(0), R = rows.size(1);
+  const DominantRows dominant(rows.data_ptr<int64_t>(), N, R, table_rows);
   AT_DISPATCH_FLOATING_TYPES(grad.scalar_type(), "rows_sum_backward", [&] {
-    scatter_rows_sum<scalar_t>(rows, grad, grad_table);
+    if (dominant.exclusive) {
+      scatter_dominant_rows<scalar_t>(dominant, grad, grad_table);
+    } else {
+      scatter_rows<scalar_t>(N, grad.size(1), grad.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(),
+                             [&](int64_t n) { return std::pair<int64_t, int64_t>(n * R, n * R + R); },
+                             grad_table.data_ptr<scalar_t>());
+    }
   });
   return grad_table;
 }
