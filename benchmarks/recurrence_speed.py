@@ -11,10 +11,11 @@ classifier), and the crossing input layer's sum of table rows alone (``rows_sum`
 alternating, and prints milliseconds and the ratio.
 
 With ``--against COMMIT`` the other side is not the Python loops but the compiled loops of
-``recurrence_kernels.cpp`` as it was at that commit (built beside this checkout's, once per
-machine): both sides run the same Python, only the C++ differs. It first checks that the two
-builds give the same outputs and gradients to float rounding, and times with this process's CPU
-clock (one thread), which other jobs on the machine move less than the wall clock.
+``recurrence_kernels.cpp`` as it was at that commit (built beside this checkout's with its flags,
+once per machine: ``kernels.build_source``): both sides run the same Python, only the C++
+differs. It first checks that the two builds give the same outputs and gradients to float
+rounding, on every case it times, and times with this process's CPU clock (one thread), which
+other jobs on the machine move less than the wall clock.
 """
 
 from __future__ import annotations
@@ -22,9 +23,10 @@ from __future__ import annotations
 import argparse
 import statistics
 import subprocess
-import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 from unittest import mock
 
 import numpy as np
@@ -54,28 +56,28 @@ def _median_ms(fn, repeats: int) -> tuple[float, float]:
 
 def extension_at(commit: str):
     """The recurrence extension built from ``recurrence_kernels.cpp`` as it was at ``commit``."""
-    from torch.utils import cpp_extension
+    from coopnav_advisor.kernels import EXTENSIONS, build_source
 
-    from coopnav_advisor.kernels import EXTENSIONS
-
-    ext = EXTENSIONS["recurrence"]
     root = Path(__file__).resolve().parents[1]
-    source = subprocess.run(["git", "-C", str(root), "show", f"{commit}:{ext.source.relative_to(root)}"],
+    path = EXTENSIONS["recurrence"].source.relative_to(root)
+    source = subprocess.run(["git", "-C", str(root), "show", f"{commit}:{path}"],
                             check=True, capture_output=True, text=True).stdout
-    sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", commit],
-                         check=True, capture_output=True, text=True).stdout.strip()
-    file = Path(tempfile.mkdtemp()) / "recurrence_kernels.cpp"
-    file.write_text(source)
-    return cpp_extension.load(name=f"coopnav_recurrence_at_{sha}", sources=[str(file)], extra_cflags=list(ext.flags))
+    return build_source("recurrence", source)
+
+
+def _using(module):
+    """A block in which the recurrences and the crossing model use ``module``'s compiled loops."""
+    return mock.patch.object(kernels, "compiled", lambda: module)
 
 
 def _median_cpu_ms_against(fn, then, repeats: int) -> tuple[float, float]:
-    """Median CPU ms of ``fn`` with this checkout's compiled loops and with ``then``'s, alternating."""
-    now = kernels.build()
+    """Median CPU ms of ``fn`` with this checkout's compiled loops and with ``then``'s, alternating
+    which goes first."""
+    sides = [("now", kernels.build()), ("then", then)]
     times: dict[str, list[float]] = {"now": [], "then": []}
     for repeat in range(-2, repeats):  # two rounds of first-call costs, untimed
-        for side, module in (("now", now), ("then", then)):
-            with mock.patch.object(kernels, "compiled", lambda module=module: module):
+        for side, module in sides if repeat % 2 else sides[::-1]:
+            with _using(module):
                 start = time.process_time()
                 fn()
                 if repeat >= 0:
@@ -83,18 +85,39 @@ def _median_cpu_ms_against(fn, then, repeats: int) -> tuple[float, float]:
     return statistics.median(times["now"]) * 1e3, statistics.median(times["then"]) * 1e3
 
 
-def check_same_results(then) -> None:
-    """The LSTM and GRU of both builds agree to float rounding (AssertionError otherwise)."""
-    for make, shape in ((_lstm_inputs, (100, (10,), 128)), (_gru_inputs, (100, 20, 256))):
+@dataclass
+class Case:
+    """A timed pass: ``run()`` returns its scalar loss after the backward pass, which leaves the
+    gradients in ``parameters`` (None: a pass that steps an optimiser, whose results are not
+    compared)."""
+    run: Callable[[], torch.Tensor]
+    parameters: list[torch.Tensor] | None
+
+
+def _loss_case(loss: Callable[[], torch.Tensor], parameters: list[torch.Tensor]) -> Case:
+    def run():
+        value = loss()
+        value.backward()
+        return value
+    return Case(run, parameters)
+
+
+def check_same_results(then, cases) -> None:
+    """Both builds give every comparable case's loss and gradients to float rounding
+    (AssertionError otherwise)."""
+    for name, case, _ in cases:
+        if case.parameters is None:
+            continue
         results = []
         for module in (kernels.build(), then):
-            inputs, run = make(*shape)
-            with mock.patch.object(kernels, "compiled", lambda module=module: module):
-                out = run()
-                out.mul(torch.linspace(-1, 1, out.numel()).view_as(out)).sum().backward()
-            results.append([out.detach()] + [x.grad for x in inputs if x.grad is not None])
-        for a, b in zip(*results):
-            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * b.abs().max().item())
+            for p in case.parameters:
+                p.grad = None
+            torch.manual_seed(0)  # GAIL's gradient penalty draws its mixing weights
+            with _using(module):
+                loss = case.run()
+            results.append([loss.detach()] + [p.grad.clone() for p in case.parameters])
+        for a, b in zip(*results, strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * b.abs().max().item(), msg=name)
 
 
 def _lstm_inputs(T: int, lead: tuple[int, ...], H: int):
@@ -116,14 +139,14 @@ def _gru_inputs(T: int, B: int, H: int):
     return (gi, weight, bias), lambda: masked_gru(gi, h0, keep, weight, bias)
 
 
-def lstm_case(T: int, lead: tuple[int, ...], H: int):
-    run = _lstm_inputs(T, lead, H)[1]
-    return lambda: run().sum().backward()
+def lstm_case(T: int, lead: tuple[int, ...], H: int) -> Case:
+    parameters, run = _lstm_inputs(T, lead, H)
+    return _loss_case(lambda: run().sum(), list(parameters))
 
 
-def gru_case(T: int, B: int, H: int):
-    run = _gru_inputs(T, B, H)[1]
-    return lambda: run().sum().backward()
+def gru_case(T: int, B: int, H: int) -> Case:
+    parameters, run = _gru_inputs(T, B, H)
+    return _loss_case(lambda: run().sum(), list(parameters))
 
 
 def ppo_update_parts(task: str, method: str = "advisor"):
@@ -148,10 +171,10 @@ def ppo_update_parts(task: str, method: str = "advisor"):
     return model, (lambda m, optimizer: ppo_update(m, optimizer, rollout, advantages, stage, settings)), c
 
 
-def ppo_update_case(task: str, method: str = "advisor"):
+def ppo_update_case(task: str, method: str = "advisor") -> Case:
     model, update, c = ppo_update_parts(task, method)
     optimizer = torch.optim.Adam(model.parameters(), lr=c.lr)
-    return lambda: update(model, optimizer)
+    return Case(lambda: update(model, optimizer), None)
 
 
 def gail_discriminator_case():
@@ -170,7 +193,7 @@ def gail_discriminator_case():
 
     expert = Batch()
     expert.obs, expert.actions, expert.starts = obs.flip(1), actions.flip(1), starts.flip(1)
-    return lambda: discriminator_loss(disc, expert, obs, actions, starts)[0].backward()
+    return _loss_case(lambda: discriminator_loss(disc, expert, obs, actions, starts)[0], list(disc.parameters()))
 
 
 def crossing_rows_sum_case(task: str):
@@ -190,15 +213,20 @@ def crossing_rows_sum_case(task: str):
     with mock.patch.object(minigrid_model, "sum_selected_rows", record):
         minigrid_model.cell_gate_inputs(obs.flatten(0, 1), model.embed, model.offsets, model.lstm.weight_ih_l0, None)
     rows, table = seen["rows"], seen["table"]
-    return lambda: minigrid_model.sum_selected_rows(rows, table).sum().backward()
+    weights = torch.randn(rows.shape[0], table.shape[1], generator=torch.Generator().manual_seed(0))
+    return _loss_case(lambda: (minigrid_model.sum_selected_rows(rows, table) * weights).sum(), [table])
 
 
-def crossing_discriminator_case(task: str):
+def crossing_discriminator_case(task: str) -> Case:
     """GAIL's discriminator over an expert and an agent minibatch of a crossing's views, side by side."""
-    from crossing_update_speed import discriminator_pass, minibatch_views
+    from crossing_update_speed import minibatch_views
+
+    from coopnav_advisor.ppo import gail
 
     model, obs, starts, actions = minibatch_views(task)
-    return discriminator_pass(task, model, obs, starts, actions)
+    disc = gail.Discriminator(task, 0, model.num_actions)
+    both = [torch.cat([x, x.flip(1)], dim=1) for x in (obs, actions, starts)]  # expert and agent
+    return _loss_case(lambda: disc(*both).sum(), list(disc.parameters()))
 
 
 def main() -> None:
@@ -207,6 +235,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--against", metavar="COMMIT", help="time against this commit's compiled loops")
     args = parser.parse_args()
+    if args.against and args.threads != 1:
+        parser.error("--against times CPU time and needs --threads 1")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     kernels.build()
@@ -223,21 +253,20 @@ def main() -> None:
          max(3, args.repeats // 4)),
     ]
     if args.against:
-        if args.threads != 1:
-            parser.error("--against times CPU time and needs --threads 1")
         then = extension_at(args.against)
-        check_same_results(then)
+        check_same_results(then, cases)
         print(f"torch {torch.__version__}, 1 thread; median CPU ms, this checkout's compiled loops and "
-              f"{args.against}'s interleaved (the same results to float rounding)")
+              f"{args.against}'s interleaved (every case but the PPO updates checked first: the same "
+              "results to float rounding)")
         print(f"{'case':50s} {'now':>9s} {args.against:>9s} {'speed-up':>9s}")
-        for name, fn, repeats in cases:
-            now, then_ms = _median_cpu_ms_against(fn, then, repeats)
+        for name, case, repeats in cases:
+            now, then_ms = _median_cpu_ms_against(case.run, then, repeats)
             print(f"{name:50s} {now:9.2f} {then_ms:9.2f} {then_ms / now:8.2f}x", flush=True)
         return
     print(f"torch {torch.__version__}, {args.threads} thread(s); median ms, compiled and Python loops interleaved")
     print(f"{'case':50s} {'compiled':>9s} {'python':>9s} {'speed-up':>9s}")
-    for name, fn, repeats in cases:
-        compiled, python = _median_ms(fn, repeats)
+    for name, case, repeats in cases:
+        compiled, python = _median_ms(case.run, repeats)
         print(f"{name:50s} {compiled:9.2f} {python:9.2f} {python / compiled:8.2f}x")
 
 

@@ -21,7 +21,9 @@ compiler and ninja (a dependency of this package); the recurrences also need a C
 vector code is written for it). Where any of these is missing the Python code runs, after one
 warning. Processes that start together (a sweep's pool, Ray workers) build it once: the first
 takes an exclusive ``flock`` on the build directory, which the kernel releases if it dies, and
-the library appears under its final name only once it is complete.
+the library appears under its final name only once it is complete. ``build_source`` builds
+another version of an extension's source the same way, under its own name (the benchmarks time an
+earlier commit's against this checkout's).
 
 ``COOPNAV_ADVISOR_KERNELS=0`` in the environment (read at an extension's first use in a process)
 turns the compiled code off; ``python_loops()`` does so inside a ``with`` block (the tests and
@@ -46,7 +48,7 @@ from types import ModuleType
 
 import torch
 
-__all__ = ["compiled", "python_loops", "python_loops_active", "build", "EXTENSIONS"]
+__all__ = ["compiled", "python_loops", "python_loops_active", "build", "build_source", "EXTENSIONS"]
 
 _HERE = Path(__file__).parent
 
@@ -80,11 +82,10 @@ def _extension(name: str) -> Extension:
     return EXTENSIONS[name]
 
 
-def _build_name(name: str) -> str:
+def _build_name(name: str, source: bytes) -> str:
     """The build's name: a hash of the source, the flags and torch's version, so that no build
     is ever reused for another of them."""
-    ext = _extension(name)
-    key = ext.source.read_bytes() + " ".join([*ext.flags, torch.__version__]).encode()
+    key = source + " ".join([*_extension(name).flags, torch.__version__]).encode()
     return f"coopnav_{name}_{hashlib.sha1(key).hexdigest()[:10]}"
 
 
@@ -99,12 +100,33 @@ def _import(name: str, library: Path) -> ModuleType:
 def build(extension: str) -> ModuleType:
     """The compiled ``extension`` (a key of ``EXTENSIONS``), compiled first if this machine has no
     build of its source. Raises when it cannot be built (or needs AVX2 and this CPU lacks it)."""
+    return _build(extension, _extension(extension).source)
+
+
+@functools.lru_cache(maxsize=None)
+def build_source(extension: str, source: str) -> ModuleType:
+    """``extension`` compiled from other source text (an earlier commit's, for a benchmark), with
+    this checkout's flags, under its own name; once per machine, as ``build``."""
+    name = _build_name(extension, source.encode())
+    path = _build_root() / name / "source" / _extension(extension).source.name
+    if not path.is_file():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        staged = path.with_suffix(".partial")
+        staged.write_text(source)
+        os.replace(staged, path)
+    return _build(extension, path)
+
+
+def _build_root() -> Path:
+    return Path(os.environ.get("TORCH_EXTENSIONS_DIR") or Path.home() / ".cache" / "torch_extensions")
+
+
+def _build(extension: str, source: Path) -> ModuleType:
     ext = _extension(extension)
     if ext.needs_avx2 and torch.backends.cpu.get_cpu_capability() not in ("AVX2", "AVX512"):
         raise RuntimeError(f"the compiled {ext.what} need AVX2; this CPU offers {torch.backends.cpu.get_cpu_capability()}")
-    name = _build_name(extension)
-    root = Path(os.environ.get("TORCH_EXTENSIONS_DIR") or Path.home() / ".cache" / "torch_extensions")
-    build_dir = root / name
+    name = _build_name(extension, source.read_bytes())
+    build_dir = _build_root() / name
     build_dir.mkdir(parents=True, exist_ok=True)
     library = build_dir / f"{name}.so"
     with open(build_dir / "build.lock", "w") as lock:
@@ -118,7 +140,7 @@ def build(extension: str) -> ModuleType:
               file=sys.stderr, flush=True)
         staging = Path(tempfile.mkdtemp(dir=build_dir))  # a killed build leaves only this behind
         try:
-            module = cpp_extension.load(name=name, sources=[str(ext.source)], extra_cflags=list(ext.flags),
+            module = cpp_extension.load(name=name, sources=[str(source)], extra_cflags=list(ext.flags),
                                         build_directory=str(staging), verbose=False)
             os.replace(staging / f"{name}.so", library)
         finally:
