@@ -262,8 +262,7 @@ def _selected_rows(N, k, R, G, dtype, seed):
 
 def _sum_and_gradient(rows_sum, rows, table):
     """rows_sum(rows, table) and the gradient of a fixed random projection of it by the table."""
-    weights = torch.randn(rows.shape[0], table.shape[1], generator=torch.Generator().manual_seed(0),
-                          dtype=torch.float64).to(table.dtype)
+    weights = torch.randn(rows.shape[0], table.shape[1], generator=torch.Generator().manual_seed(0)).to(table.dtype)
     out = rows_sum(rows, table)
     (out * weights).sum().backward()
     return out.detach(), table.grad
@@ -294,29 +293,61 @@ def test_sum_selected_rows_matches_the_one_hot_product(G, dtype, calls):
 def _cell_rows(N, cells, U, G, dtype, seed):
     """rows (N, cells) as a crossing's update selects them, into a table (cells x U, G): cell c picks
     row c * U + u, mostly its column's dominant u. Column 0 always picks the same row, column 1 has two
-    equally frequent rows, and output row 0 differs from the dominant rows nowhere."""
+    equally frequent rows (with N > 1), and output row 0 differs from the dominant rows nowhere."""
     g = torch.Generator().manual_seed(seed)
     u = torch.where(torch.rand(N, cells, generator=g) < 0.6, 2, torch.randint(0, U, (N, cells), generator=g))
     u[:, 0] = 1
     u[:, 1] = torch.arange(N) % 2
-    u[0] = u[1:].mode(dim=0).values
+    if N > 1:
+        u[0] = u[1:].mode(dim=0).values
     u[0, 1] = 0  # the first of column 1's two equally frequent rows
     rows = u + torch.arange(cells) * U
     return rows, torch.randn(cells * U, G, generator=g, dtype=dtype, requires_grad=True)
 
 
-@pytest.mark.parametrize("G, dtype", [(512, torch.float32), (37, torch.float32), (70, torch.float64)])
-def test_sum_selected_rows_by_dominant_rows_matches_the_one_hot_product(G, dtype, calls):
+@pytest.mark.parametrize("N, G, dtype", [(300, 512, torch.float32), (300, 37, torch.float32),
+                                         (300, 70, torch.float64), (1, 64, torch.float32)])
+def test_sum_selected_rows_by_dominant_rows_matches_the_one_hot_product(N, G, dtype, calls):
     """Rows no two columns share (a crossing's) take the dominant rows' path of rows_sum."""
     from coopnav_advisor.ppo.minigrid_model import one_hot_rows_sum, sum_selected_rows
 
-    rows, table = _cell_rows(300, 49, 5, G, dtype, seed=G)
+    rows, table = _cell_rows(N, 49, 5, G, dtype, seed=G)
     out, grad = _sum_and_gradient(sum_selected_rows, rows, table)
     want, want_grad = _sum_and_gradient(one_hot_rows_sum, rows, table.detach().double().requires_grad_())
     assert calls["rows_sum"] == 1 and calls["rows_sum_backward"] == 1
     _assert_close_to_rounding(out, want)
     _assert_close_to_rounding(grad, want_grad)
     assert torch.equal(grad[5 * torch.arange(49) + 4].abs().sum(1) == 0, (rows % 5 != 4).all(0))  # unused: 0
+
+
+def test_sum_selected_rows_with_a_row_two_cells_share_matches_the_one_hot_product(calls):
+    """One table row selected from two columns: the plain loops, still the same sums."""
+    from coopnav_advisor.ppo.minigrid_model import one_hot_rows_sum, sum_selected_rows
+
+    rows, table = _cell_rows(300, 49, 5, 64, torch.float32, seed=7)
+    rows[10, 3] = rows[0, 2]
+    out, grad = _sum_and_gradient(sum_selected_rows, rows, table)
+    want, want_grad = _sum_and_gradient(one_hot_rows_sum, rows, table.detach().double().requires_grad_())
+    _assert_close_to_rounding(out, want)
+    _assert_close_to_rounding(grad, want_grad)
+
+
+def test_sum_selected_rows_by_dominant_rows_keeps_infinities_where_the_plain_sum_does(calls):
+    """An inf in a dominant row, or in one view's gradient, leaves the other sums finite, as the
+    plain sum does: inf - inf would be NaN."""
+    from coopnav_advisor.ppo.minigrid_model import sum_selected_rows
+
+    rows, table = _cell_rows(50, 4, 3, 8, torch.float32, seed=8)
+    with torch.no_grad():
+        table[rows[1, 0], 2] = float("inf")  # column 0 always selects its dominant row
+    out = sum_selected_rows(rows, table)
+    assert torch.isinf(out[:, 2]).all() and torch.isfinite(out[:, [0, 1, 3]]).all()
+    grad = torch.zeros_like(out)
+    grad[3, 5] = float("inf")
+    out.backward(grad)
+    used = torch.zeros(table.shape[0], dtype=torch.bool)
+    used[rows[3]] = True
+    assert torch.isinf(table.grad[used, 5]).all() and (table.grad[~used] == 0).all()
 
 
 def test_sum_selected_rows_by_dominant_rows_gradient_is_exact(calls):

@@ -20,6 +20,7 @@
 #include <ATen/cpu/vec/vec.h>
 
 #include <algorithm>
+#include <cmath>
 #include <vector>
 
 namespace {
@@ -444,8 +445,8 @@ inline void for_blocks(int64_t N, int64_t G, const F& f) {
 }
 
 // out (N, G): row n is the G-vector start(n) plus the table rows rows[k] for k in span(n) =
-// [first, last). Both the plain sum and the sum over the cells that differ from their dominant
-// rows (below) are this loop.
+// [k0, k1). The plain sum and the sum over the cells that differ from their dominant rows (below)
+// are both this loop.
 template <typename T, typename Start, typename Span>
 void add_rows(int64_t N, int64_t G, const T* table_p, const int64_t* rows_p, const Start& start, const Span& span,
               T* out_p) {
@@ -479,7 +480,8 @@ void add_rows(int64_t N, int64_t G, const T* table_p, const int64_t* rows_p, con
 // The gradient of add_rows' sums: grad_table[rows[k]] += grad[n] for k in span(n) (a row selected
 // twice receives it twice).
 template <typename T, typename Span>
-void scatter_rows(int64_t N, int64_t G, const T* grad_p, const int64_t* rows_p, const Span& span, T* table_p) {
+void scatter_rows(int64_t N, int64_t G, const T* grad_p, const int64_t* rows_p, const Span& span,
+                  T* grad_table_p) {
   constexpr int64_t V = Vec<T>::size();
   for_blocks<T>(N, G, [&](int64_t n0, int64_t n1, int64_t j0, int64_t width) {
     for (int64_t n = n0; n < n1; ++n) {
@@ -489,13 +491,13 @@ void scatter_rows(int64_t N, int64_t G, const T* grad_p, const int64_t* rows_p, 
         Vec<T> gv[kBlock];
         for (int b = 0; b < kBlock; ++b) gv[b] = Vec<T>::loadu(g + b * V);
         for (int64_t k = k0; k < k1; ++k) {
-          T* dst = table_p + rows_p[k] * G + j0;
+          T* dst = grad_table_p + rows_p[k] * G + j0;
           for (int b = 0; b < kBlock; ++b) (Vec<T>::loadu(dst + b * V) + gv[b]).store(dst + b * V);
         }
         continue;
       }
       for (int64_t k = k0; k < k1; ++k) {
-        T* dst = table_p + rows_p[k] * G + j0;
+        T* dst = grad_table_p + rows_p[k] * G + j0;
         for_chunks<T>(width, [&](int64_t j, int count) {
           (Vec<T>::loadu(dst + j, count) + Vec<T>::loadu(g + j, count)).store(dst + j, count);
         });
@@ -521,10 +523,13 @@ void sum_selected_rows(const Tensor& rows, const Tensor& table, Tensor& out) {
 // from two columns (the crossing's table: row c * U + u belongs to cell c alone), out[n] =
 // base + sum over the cells that differ from their dominant row of (table[rows[n, c]] - table[d_c]),
 // base = the sum of the dominant rows, and the gradient follows the same few cells. DominantRows
-// finds d_c and the differing cells, output row by output row (exclusive false: a row is selected
-// from two columns, and the plain loops run).
+// holds each column's d_c and, for each output row, the table rows of its differing cells;
+// no_shared_rows is false where a row is selected from two columns, and the plain loops run.
+// rows_sum_backward finds them again from rows rather than take them from the forward pass: two
+// passes over the integer rows, small beside the G-wide sums, and the two entry points keep the
+// arguments of the plain sum.
 struct DominantRows {
-  bool exclusive = true;
+  bool no_shared_rows = true;
   std::vector<int64_t> column_of;  // (table rows) the column that selects a row, -1 if none
   std::vector<int64_t> dominant;   // (R) each column's dominant row
   std::vector<int64_t> offsets;    // (N + 1): output row n's differing cells are [offsets[n], offsets[n + 1])
@@ -533,7 +538,7 @@ struct DominantRows {
   DominantRows(const int64_t* rows, int64_t N, int64_t R, int64_t table_rows)
       : column_of(table_rows, -1), dominant(R, -1), offsets(N + 1, 0) {
     if (N == 0) {  // no dominant rows to find
-      exclusive = false;
+      no_shared_rows = false;
       return;
     }
     std::vector<int64_t> uses(table_rows, 0);
@@ -541,7 +546,7 @@ struct DominantRows {
       for (int64_t c = 0; c < R; ++c) {
         const int64_t r = rows[n * R + c];
         if (column_of[r] != -1 && column_of[r] != c) {
-          exclusive = false;
+          no_shared_rows = false;
           return;
         }
         column_of[r] = c;
@@ -564,9 +569,16 @@ struct DominantRows {
   std::pair<int64_t, int64_t> span(int64_t n) const { return {offsets[n], offsets[n + 1]}; }
 };
 
-// sum_selected_rows over the differing cells: base plus rows of the differences table[r] - table[d_c].
 template <typename T>
-void sum_dominant_rows(const DominantRows& d, const Tensor& table, Tensor& out) {
+bool all_finite(const std::vector<T>& values) {
+  return std::all_of(values.begin(), values.end(), [](T x) { return std::isfinite(x); });
+}
+
+// sum_selected_rows by the dominant rows: base plus the rows of the differences table[r] - table[d_c]
+// the differing cells select. False, with out untouched, where base or a difference is not finite
+// (an inf in a dominant row would make inf - inf = NaN of outputs the plain sum keeps finite).
+template <typename T>
+bool sum_by_dominant_rows(const DominantRows& d, const Tensor& table, Tensor& out) {
   const int64_t G = table.size(1), N = out.size(0);
   const T* table_p = table.data_ptr<T>();
   std::vector<T> base(G, T(0)), differences(table.numel(), T(0));
@@ -578,29 +590,34 @@ void sum_dominant_rows(const DominantRows& d, const Tensor& table, Tensor& out) 
     const T* dominant_row = table_p + d.dominant[d.column_of[r]] * G;
     for (int64_t j = 0; j < G; ++j) differences[r * G + j] = table_p[r * G + j] - dominant_row[j];
   }
+  if (!all_finite(base) || !all_finite(differences)) return false;
   add_rows<T>(N, G, differences.data(), d.differing.data(), [&](int64_t) { return base.data(); },
               [&](int64_t n) { return d.span(n); }, out.data_ptr<T>());
+  return true;
 }
 
 // Its gradient: each differing cell's row receives its output row's gradient; each dominant row
-// the gradient of every output row, less what its column's other rows received.
+// the gradient of every output row, less what its column's other rows received. False, with
+// grad_table untouched, where the sum of every output row's gradient is not finite (as above).
 template <typename T>
-void scatter_dominant_rows(const DominantRows& d, const Tensor& grad, Tensor& grad_table) {
+bool scatter_by_dominant_rows(const DominantRows& d, const Tensor& grad, Tensor& grad_table) {
   const int64_t N = grad.size(0), G = grad.size(1);
   const T* grad_p = grad.data_ptr<T>();
-  T* table_p = grad_table.data_ptr<T>();
-  scatter_rows<T>(N, G, grad_p, d.differing.data(), [&](int64_t n) { return d.span(n); }, table_p);
   std::vector<T> total(G, T(0));
   for (int64_t n = 0; n < N; ++n) {
     for (int64_t j = 0; j < G; ++j) total[j] += grad_p[n * G + j];
   }
-  for (const int64_t r : d.dominant) std::copy(total.begin(), total.end(), table_p + r * G);
+  if (!all_finite(total)) return false;
+  T* grad_table_p = grad_table.data_ptr<T>();
+  scatter_rows<T>(N, G, grad_p, d.differing.data(), [&](int64_t n) { return d.span(n); }, grad_table_p);
+  for (const int64_t r : d.dominant) std::copy(total.begin(), total.end(), grad_table_p + r * G);
   for (int64_t r = 0; r < grad_table.size(0); ++r) {
     const int64_t c = d.column_of[r];
     if (c < 0 || d.dominant[c] == r) continue;
-    T* dominant_row = table_p + d.dominant[c] * G;
-    for (int64_t j = 0; j < G; ++j) dominant_row[j] -= table_p[r * G + j];
+    T* dominant_row = grad_table_p + d.dominant[c] * G;
+    for (int64_t j = 0; j < G; ++j) dominant_row[j] -= grad_table_p[r * G + j];
   }
+  return true;
 }
 
 void check_rows(const char* fn, const Tensor& rows, int64_t table_rows) {
@@ -620,11 +637,9 @@ Tensor rows_sum(const Tensor& rows, const Tensor& table) {
   check_rows("rows_sum", rows, table.size(0));
   TORCH_CHECK(rows.size(1) > 0, "rows_sum: every output row must select at least one table row");
   Tensor out = at::empty({rows.size(0), table.size(1)}, table.options());
-  const DominantRows dominant(rows.data_ptr<int64_t>(), rows.size(0), rows.size(1), table.size(0));
+  const DominantRows layout(rows.data_ptr<int64_t>(), rows.size(0), rows.size(1), table.size(0));
   AT_DISPATCH_FLOATING_TYPES(table.scalar_type(), "rows_sum", [&] {
-    if (dominant.exclusive) {
-      sum_dominant_rows<scalar_t>(dominant, table, out);
-    } else {
+    if (!layout.no_shared_rows || !sum_by_dominant_rows<scalar_t>(layout, table, out)) {
       sum_selected_rows<scalar_t>(rows, table, out);
     }
   });
@@ -638,11 +653,9 @@ Tensor rows_sum_backward(const Tensor& rows, const Tensor& grad, int64_t table_r
   check_rows("rows_sum_backward", rows, table_rows);
   Tensor grad_table = at::zeros({table_rows, grad.size(1)}, grad.options());
   const int64_t N = rows.size(0), R = rows.size(1);
-  const DominantRows dominant(rows.data_ptr<int64_t>(), N, R, table_rows);
+  const DominantRows layout(rows.data_ptr<int64_t>(), N, R, table_rows);
   AT_DISPATCH_FLOATING_TYPES(grad.scalar_type(), "rows_sum_backward", [&] {
-    if (dominant.exclusive) {
-      scatter_dominant_rows<scalar_t>(dominant, grad, grad_table);
-    } else {
+    if (!layout.no_shared_rows || !scatter_by_dominant_rows<scalar_t>(layout, grad, grad_table)) {
       scatter_rows<scalar_t>(N, grad.size(1), grad.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(),
                              [&](int64_t n) { return std::pair<int64_t, int64_t>(n * R, n * R + R); },
                              grad_table.data_ptr<scalar_t>());
