@@ -213,6 +213,8 @@ def crossing_rows_sum_case(task: str):
     with mock.patch.object(minigrid_model, "sum_selected_rows", record):
         minigrid_model.cell_gate_inputs(obs.flatten(0, 1), model.embed, model.offsets, model.lstm.weight_ih_l0, None)
     rows, table = seen["rows"], seen["table"]
+    at_dominant = (rows == rows.mode(dim=0).values).float().mean().item()
+    print(f"{task}: {at_dominant:.0%} of a minibatch's cells select their cell's most frequent row")
     weights = torch.randn(rows.shape[0], table.shape[1], generator=torch.Generator().manual_seed(0))
     return _loss_case(lambda: (minigrid_model.sum_selected_rows(rows, table) * weights).sum(), [table])
 
