@@ -120,33 +120,23 @@ def check_same_results(then, cases) -> None:
             torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * b.abs().max().item(), msg=name)
 
 
-def _lstm_inputs(T: int, lead: tuple[int, ...], H: int):
+def lstm_case(T: int, lead: tuple[int, ...], H: int) -> Case:
     g = torch.Generator().manual_seed(0)
     xw = torch.randn(T, *lead, 4 * H, generator=g).requires_grad_()
     h0, c0 = torch.zeros(*lead, H), torch.zeros(*lead, H)
     keep = (torch.rand(T, *lead, 1, generator=g) > 0.05).float()
     weight = (0.1 * torch.randn(*lead[:-1], 4 * H, H, generator=g)).requires_grad_()
     start = (0.1 * torch.randn(*lead[:-1], H, generator=g)).requires_grad_()
-    return (xw, weight, start), lambda: masked_lstm(xw, h0, c0, keep, weight, start=start)
+    return _loss_case(lambda: masked_lstm(xw, h0, c0, keep, weight, start=start).sum(), [xw, weight, start])
 
 
-def _gru_inputs(T: int, B: int, H: int):
+def gru_case(T: int, B: int, H: int) -> Case:
     g = torch.Generator().manual_seed(0)
     gi = torch.randn(T, B, 3 * H, generator=g).requires_grad_()
     h0, keep = torch.zeros(B, H), (torch.rand(T, B, 1, generator=g) > 0.05).float()
     weight = (0.1 * torch.randn(3 * H, H, generator=g)).requires_grad_()
     bias = torch.zeros(3 * H, requires_grad=True)
-    return (gi, weight, bias), lambda: masked_gru(gi, h0, keep, weight, bias)
-
-
-def lstm_case(T: int, lead: tuple[int, ...], H: int) -> Case:
-    parameters, run = _lstm_inputs(T, lead, H)
-    return _loss_case(lambda: run().sum(), list(parameters))
-
-
-def gru_case(T: int, B: int, H: int) -> Case:
-    parameters, run = _gru_inputs(T, B, H)
-    return _loss_case(lambda: run().sum(), list(parameters))
+    return _loss_case(lambda: masked_gru(gi, h0, keep, weight, bias).sum(), [gi, weight, bias])
 
 
 def ppo_update_parts(task: str, method: str = "advisor"):
@@ -177,7 +167,7 @@ def ppo_update_case(task: str, method: str = "advisor") -> Case:
     return Case(lambda: update(model, optimizer), None)
 
 
-def gail_discriminator_case():
+def gail_discriminator_case() -> Case:
     from coopnav_advisor.grid import make_batched
     from coopnav_advisor.ppo.gail import Discriminator, discriminator_loss
 
@@ -196,7 +186,7 @@ def gail_discriminator_case():
     return _loss_case(lambda: discriminator_loss(disc, expert, obs, actions, starts)[0], list(disc.parameters()))
 
 
-def crossing_rows_sum_case(task: str):
+def crossing_rows_sum_case(task: str) -> Case:
     """The input layer's sum of table rows (``sum_selected_rows``), forward and backward, on the
     rows and per-(cell, content) table a crossing minibatch's views select."""
     from crossing_update_speed import minibatch_views

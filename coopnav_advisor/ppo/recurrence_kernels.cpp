@@ -517,6 +517,14 @@ void sum_selected_rows(const Tensor& rows, const Tensor& table, Tensor& out) {
               [&](int64_t n) { return std::pair<int64_t, int64_t>(n * R + 1, n * R + R); }, out.data_ptr<T>());
 }
 
+// Its backward: grad_table += each output row's gradient at every table row that row summed.
+template <typename T>
+void scatter_selected_rows(const Tensor& rows, const Tensor& grad, Tensor& grad_table) {
+  const int64_t R = rows.size(1);
+  scatter_rows<T>(rows.size(0), grad.size(1), grad.data_ptr<T>(), rows.data_ptr<int64_t>(),
+                  [&](int64_t n) { return std::pair<int64_t, int64_t>(n * R, n * R + R); }, grad_table.data_ptr<T>());
+}
+
 // Most cells of a crossing's views hold the same content from one view to the next (the walls
 // ahead, the floor beside the agent): in an update's minibatch some two thirds of the cells select
 // the row their column selects most often, its dominant row d_c. Where no table row is selected
@@ -652,13 +660,10 @@ Tensor rows_sum_backward(const Tensor& rows, const Tensor& grad, int64_t table_r
   TORCH_CHECK(grad.dim() == 2 && grad.size(0) == rows.size(0), "rows_sum_backward: grad must be (N, G)");
   check_rows("rows_sum_backward", rows, table_rows);
   Tensor grad_table = at::zeros({table_rows, grad.size(1)}, grad.options());
-  const int64_t N = rows.size(0), R = rows.size(1);
-  const DominantRows layout(rows.data_ptr<int64_t>(), N, R, table_rows);
+  const DominantRows layout(rows.data_ptr<int64_t>(), rows.size(0), rows.size(1), table_rows);
   AT_DISPATCH_FLOATING_TYPES(grad.scalar_type(), "rows_sum_backward", [&] {
     if (!layout.no_shared_rows || !scatter_by_dominant_rows<scalar_t>(layout, grad, grad_table)) {
-      scatter_rows<scalar_t>(N, grad.size(1), grad.data_ptr<scalar_t>(), rows.data_ptr<int64_t>(),
-                             [&](int64_t n) { return std::pair<int64_t, int64_t>(n * R, n * R + R); },
-                             grad_table.data_ptr<scalar_t>());
+      scatter_selected_rows<scalar_t>(rows, grad, grad_table);
     }
   });
   return grad_table;
