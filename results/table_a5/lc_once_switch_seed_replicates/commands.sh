@@ -1,0 +1,6 @@
+# LC Once Switch, BC tf=1 -> ADV at draw 8 (alpha 8, lr 2.9e-3, stage split 0.34): the one draw of the
+# routine that ends above 0 in the sweep (0.393; the released run 0.000). Seeds 1-3, run one at a time
+# beside the sweep's two jobs (2026-12-24, AMD EPYC, commit ccec8f3): eval.csv rows bc_tf1_then_advisor-draw8-*
+advisor-grid-train --task lc_once_switch --method bc_tf1_then_advisor --lr 0.0029351546310813444 --alpha 8.0 --stage-split 0.3397237389396185 --seed 1 --total-steps 1000000 --eval-every 250000 --eval-episodes 200 --torch-threads 1 --progress false --out-dir ../runs/seed_replicates --name lc-bc_tf1_then_advisor-draw8-seed1
+advisor-grid-train --task lc_once_switch --method bc_tf1_then_advisor --lr 0.0029351546310813444 --alpha 8.0 --stage-split 0.3397237389396185 --seed 2 --total-steps 1000000 --eval-every 250000 --eval-episodes 200 --torch-threads 1 --progress false --out-dir ../runs/seed_replicates --name lc-bc_tf1_then_advisor-draw8-seed2
+advisor-grid-train --task lc_once_switch --method bc_tf1_then_advisor --lr 0.0029351546310813444 --alpha 8.0 --stage-split 0.3397237389396185 --seed 3 --total-steps 1000000 --eval-every 250000 --eval-episodes 200 --torch-threads 1 --progress false --out-dir ../runs/seed_replicates --name lc-bc_tf1_then_advisor-draw8-seed3
