@@ -56,6 +56,27 @@ def test_a_routine_without_finished_draws_in_one_column_is_marked(tmp_path):
     assert cells[3] == "n=0 < 10" and cells[4] == f"{TABLE_A5['lc']['bc']:g}"
 
 
+def test_the_aggregates_cover_the_columns_where_every_routine_has_m_draws(tmp_path):
+    rng = np.random.default_rng(1)
+    pd_advisor, pd_bc = rng.uniform(0.5, 1.0, 12).round(3), rng.uniform(-0.7, 0.0, 12).round(3)
+    out = tmp_path / "sweep"
+    _synthetic_sweep(out, {("poisoned_doors", "advisor"): pd_advisor, ("poisoned_doors", "bc"): pd_bc,
+                           ("lc", "advisor"): rng.uniform(0.0, 0.3, 12).round(3),  # lc's bc: 9 draws so far
+                           ("lc", "bc"): rng.uniform(0.0, 0.4, 9).round(3),
+                           ("wc", "advisor"): rng.uniform(0.0, 0.3, 3).round(3)})  # wc's bc: not yet run
+    report(out, m=10, reps=50)
+    aggregates = (out / "aggregates.md").read_text()
+    assert "Across 1 task column(s) (PD)" in aggregates
+    assert "Left out until every routine has 10 finished draws there: LC (1 routine short)." in aggregates
+    assert "WC (2 routines short)." in aggregates
+    for routine, finals in (("advisor", pd_advisor), ("bc", pd_bc)):  # both routines, on PoisonedDoors alone
+        line = next(l for l in aggregates.splitlines() if l.startswith(f"| {'ADV' if routine == 'advisor' else 'BC'} ("))
+        assert f"| 12 | {scipy.stats.trim_mean(finals, 0.25):.3f} |" in line
+    report(out, m=13, reps=50)  # no column has 13 draws of both routines
+    assert (out / "aggregates.md").read_text().startswith(
+        "# synthetic: aggregates across tasks\n\nNo task column has 13 finished draws of every routine yet.")
+
+
 def _synthetic_sweep(out, values):
     """A finished grid-task sweep written straight to plan.json and trials.csv."""
     out.mkdir()

@@ -15,7 +15,9 @@ Random-search sweeps (the grid tasks) get the paper's statistics (appendix A.9):
 - ``aggregates.md``: across tasks, with rliable: the interquartile mean (IQM) of the final
   rewards of the draws with a stratified-bootstrap 95% confidence interval, and the probability
   that a draw of ADVISOR beats a draw of each other routine. These describe a routine under
-  random hyperparameters, not its best draw.
+  random hyperparameters, not its best draw. They cover the task columns where every routine has
+  m finished draws (a column still short of that is named, and joins when it has them) and take
+  the same number of draws, each routine's first, on every task.
 
 CoopNav sweeps (a grid over methods, visibilities and seeds) get Fig. A.6's report instead:
 ``coopnav_sweep_report`` (one panel per visibility with the teacher's levels, all panels in
@@ -52,7 +54,7 @@ from coopnav_advisor.experiments.paper import ROUTINE_LABELS, TABLE_A5, TABLE_A5
 from coopnav_advisor.experiments.stats import bootstrap_expected_max, expected_max, expected_max_curve
 from coopnav_advisor.experiments.sweep import TRIALS_CSV, SweepError, load_plan
 
-__all__ = ["report", "load_groups", "Group", "table_markdown", "table_rows", "aggregates_markdown"]
+__all__ = ["report", "load_groups", "Group", "table_markdown", "table_rows", "aggregates_markdown", "aggregate_columns"]
 
 
 @dataclass
@@ -280,30 +282,47 @@ def _global_numpy_seed(seed: int):
         np.random.set_state(state)
 
 
-def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0) -> str:
-    """IQM with 95% stratified-bootstrap intervals, and P(ADVISOR > routine), with rliable."""
+def aggregate_columns(groups: list[Group], m: int = 10) -> tuple[list[str], dict[str, list[str]]]:
+    """The columns the aggregates cover, those where every routine of the report has at least ``m``
+    finished draws (every cell of the table has a number), and the routines short in each other one."""
+    routines = sorted({g.routine for g in groups}, key=_routine_order)
+    counts = {(g.column, g.routine): g.n for g in groups}
+    covered, short = [], {}
+    for column in _columns(groups):
+        missing = [r for r in routines if counts.get((column, r), 0) < m]
+        if missing:
+            short[column] = missing
+        else:
+            covered.append(column)
+    return covered, short
+
+
+def aggregates_markdown(groups: list[Group], reps: int = 500, seed: int = 0, m: int = 10) -> str:
+    """IQM with 95% stratified-bootstrap intervals, and P(ADVISOR > routine), with rliable, over
+    the columns where every routine has ``m`` finished draws (``aggregate_columns``): rliable needs
+    every task for every routine, and a column still running would otherwise drop routines."""
     try:
         from rliable import library as rly
         from rliable import metrics
     except ImportError as err:
         raise ImportError("the aggregates need rliable: pip install -e '.[reports]'") from err
-    columns = _columns(groups)
+    columns, short = aggregate_columns(groups, m)
+    left_out = "".join(f" Left out until every routine has {m} finished draws there: {_title(c)} "
+                       f"({len(r)} routine{'s' if len(r) > 1 else ''} short)." for c, r in short.items())
+    if not columns:
+        return f"No task column has {m} finished draws of every routine yet.{left_out}\n"
     scores = {}
     for routine in sorted({g.routine for g in groups}, key=_routine_order):
-        per_column = [next((g for g in groups if g.column == c and g.routine == routine), None) for c in columns]
-        if any(g is None for g in per_column):
-            continue  # rliable needs every task for every routine
+        per_column = [next(g for g in groups if g.column == c and g.routine == routine) for c in columns]
         runs = min(g.n for g in per_column)  # the same number of draws on every task: the first ones
         scores[routine] = np.stack([g.final_rewards()[:runs] for g in per_column], axis=1)
-    if not scores:
-        return "No routine has finished trials on every task of the sweep yet.\n"
     iqm = lambda x: np.array([metrics.aggregate_iqm(x)])  # noqa: E731
     with warnings.catch_warnings(), _global_numpy_seed(seed):  # arch (under rliable) deprecates RandomState
         warnings.simplefilter("ignore", FutureWarning)
         point, interval = rly.get_interval_estimates(scores, iqm, reps=reps, random_state=np.random.RandomState(seed))
     lines = [f"Across {len(columns)} task column(s) ({', '.join(_title(c) for c in columns)}): the final validation "
              "reward of every draw (random hyperparameters, not the best draw), aggregated with rliable, "
-             f"{reps} stratified-bootstrap resamples.", "",
+             f"{reps} stratified-bootstrap resamples.{left_out}", "",
              "| routine | draws per task | IQM | 95% CI |", "|---|---|---|---|"]
     for routine, matrix in scores.items():
         lo, hi = interval[routine][:, 0]
@@ -409,7 +428,7 @@ def _write_grid_reports(name: str, groups: list[Group], dest: Path, m: int, reps
                plot_expected_max_vs_steps(groups, dest / "expected_max_vs_steps.png", m, reps, seed),
                plot_expected_max_vs_budget(groups, dest / "expected_max_vs_budget.png", reps, seed)]
     (dest / "aggregates.md").write_text(f"# {name}: aggregates across tasks\n\n"
-                                        + aggregates_markdown(groups, reps, seed))
+                                        + aggregates_markdown(groups, reps, seed, m))
     written.append(dest / "aggregates.md")
     if released is not None:
         from coopnav_advisor.experiments.released import write_comparison
