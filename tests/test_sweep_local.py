@@ -16,7 +16,7 @@ from coopnav_advisor.experiments.executors import LocalExecutor, lock_holder, ru
 from coopnav_advisor.experiments.spec import Trial, load_spec
 from coopnav_advisor.experiments.sweep import (
     SweepError, TrialState, _driver_lock, _trial_seconds, format_status, load_records, run_sweep, seconds_to_go,
-    sweep_status,
+    sweep_status, untimed_routines,
 )
 from sweep_helpers import InProcess, events_by_kind, metrics_by_trial, read_trials_csv, write_spec
 
@@ -179,11 +179,14 @@ def test_time_to_go_takes_each_routines_median_and_the_share_of_steps_left():
               state("ppo", "to do"), state("ppo", "running", step=25), state("bc", "failed"),
               state("gail", "to do")]  # no gail done yet: the median of all done trials (110)
     assert seconds_to_go(states) == pytest.approx(120 + 0.75 * 120 + 10 + 110)
-    assert seconds_to_go(states[:4]) == 0.0
+    assert untimed_routines(states) == ["gail"]  # the status names it: its cost is a guess
+    assert seconds_to_go(states[:4]) == 0.0 and untimed_routines(states[:4]) == []
     # A routine none of whose trials is done goes by the pace of its started ones: 200 s for a
     # fifth of its steps is 1000 s a trial; a trial killed with no clock read says nothing.
     started = [state("gail", "running", seconds=200.0, step=20), state("gail", "to do", step=50)]
     assert seconds_to_go(states[:4] + started + [state("gail", "to do")]) == pytest.approx(800 + 500 + 1000)
+    assert untimed_routines(states[:4] + started) == []
+    assert untimed_routines([state("ppo", "to do")]) == ["ppo"]  # nothing done at all
     # A resumed trial's record times only its last run; its curve's clock counts the earlier runs too.
     resumed = {"wall_time": 60.0, "curve": [{"step": 500, "wall_time": 400.0}, {"step": 1000, "wall_time": 850.0}]}
     assert _trial_seconds(resumed) == 850.0 and _trial_seconds({"wall_time": 60.0, "curve": []}) == 60.0

@@ -398,13 +398,11 @@ def _bar(fraction: float, width: int = 30) -> str:
     return "[" + "#" * filled + "." * (width - filled) + "]"
 
 
-def seconds_to_go(states: list[TrialState]) -> float | None:
-    """Trial time the unfinished trials still need, in seconds: each trial's median wall time of
-    the done trials of its routine, times the share of its steps still to run. A routine with no
-    trial done yet takes the pace of its started ones (their clock over their share of steps done,
-    the median), and with none started the median of all done trials. None while no trial is done.
-    Routines differ several-fold in cost (a failing policy's evaluation episodes run to the step
-    cap; GAIL trains a discriminator beside the policy), hence per routine."""
+def _seconds_per_trial(states: list[TrialState]) -> tuple[dict[str, float], float] | None:
+    """Each routine's wall time for a whole trial: the median of its done trials; for a routine
+    with none done, the pace of its started ones (their clock over their share of steps done, the
+    median). Also the median of all done trials, for routines with neither. None while no trial
+    is done."""
     times: dict[str, list[float]] = {}
     for t in states:
         if t.state == "done" and t.seconds > 0:
@@ -418,12 +416,32 @@ def seconds_to_go(states: list[TrialState]) -> float | None:
         if t.state != "done" and t.trial.routine not in median and t.step > 0 and t.budget and t.seconds > 0:
             paces.setdefault(t.trial.routine, []).append(t.seconds * t.budget / t.step)
     median.update({routine: statistics.median(v) for routine, v in paces.items()})
+    return median, overall
+
+
+def seconds_to_go(states: list[TrialState]) -> float | None:
+    """Trial time the unfinished trials still need, in seconds: each trial's routine's time per
+    trial (``_seconds_per_trial``) times the share of its steps still to run. None while no trial
+    is done. Routines differ several-fold in cost (a failing policy's evaluation episodes run to
+    the step cap; GAIL trains a discriminator beside the policy), hence per routine."""
+    timing = _seconds_per_trial(states)
+    if timing is None:
+        return None
+    median, overall = timing
     total = 0.0
     for t in states:
         if t.state != "done":
             left = 1.0 - (t.step / t.budget if t.budget else 0.0)
             total += max(0.0, left) * median.get(t.trial.routine, overall)
     return total
+
+
+def untimed_routines(states: list[TrialState]) -> list[str]:
+    """The routines with trials to go that ``seconds_to_go`` can only count at the median of all
+    done trials (none of their trials done or started), in the plan's order."""
+    timing = _seconds_per_trial(states)
+    timed = timing[0] if timing is not None else {}
+    return list(dict.fromkeys(t.trial.routine for t in states if t.state != "done" and t.trial.routine not in timed))
 
 
 def _duration(seconds: float) -> str:
@@ -450,6 +468,10 @@ def format_status(out: str | Path, states: list[TrialState] | None = None, width
         lines.append(f"to go: about {_duration(to_go)} of trial time"
                      + (f", {_duration(to_go / at_once)} at {at_once} trials at a time" if at_once > 1 else "")
                      + " (per routine: the median wall time of its done trials, else the pace of its started ones)")
+        untimed = untimed_routines(states)
+        if untimed:
+            lines.append("  not timed yet (counted at the median of all done trials, so the estimate may be off): "
+                         + ", ".join(untimed))
     for t in states:
         if t.state == "running":
             frac = t.step / t.budget if t.budget else 0.0
