@@ -346,6 +346,29 @@ def test_gradient_penalty_takes_the_released_norm_over_dim_1():
     torch.testing.assert_close(gradient_penalty(disc, e, p), expected)
 
 
+def test_gradient_penalty_matches_the_released_formula_and_stays_finite_where_the_gradient_is_zero():
+    """Against the released expression on a (T, N, H) gradient, ``grad.norm(2, dim=1)``, on the
+    default classifier; and where dD/dmix is 0 (a zero last layer) the penalty is 1 and its
+    gradient finite, as the norm's is (sqrt of a sum of squares would give NaN there)."""
+    torch.manual_seed(0)
+    disc = Discriminator("poisoned_doors", 4, 7, rnn_size=16)
+    e, p = torch.randn(6, 5, 16), torch.randn(6, 5, 16)
+    torch.manual_seed(1)
+    ours = gradient_penalty(disc, e, p)
+    torch.manual_seed(1)  # the same mixing weights
+    a = torch.rand(6, 5, 1).expand_as(e)
+    mix = (a * e + (1 - a) * p).requires_grad_(True)
+    out = disc.classifier(mix)
+    (grad,) = torch.autograd.grad(out, mix, torch.ones_like(out), create_graph=True)
+    torch.testing.assert_close(ours, (grad.norm(2, dim=1) - 1).pow(2).mean())
+    with torch.no_grad():
+        disc.classifier[-1].weight.zero_()
+    penalty = gradient_penalty(disc, e, p)
+    penalty.backward()
+    assert penalty.item() == 1.0
+    assert all(torch.isfinite(q.grad).all() for q in disc.classifier.parameters() if q.grad is not None)
+
+
 def _gail_rollout(tmp_path):
     """A model, discriminator, optimizer and rollout as a GAIL run has them."""
     cfg = _cfg(tmp_path, "gail").resolved()

@@ -154,7 +154,11 @@ def gradient_penalty(discriminator: Discriminator, expert_encoded: torch.Tensor,
     mix = (a * e + (1 - a) * p).requires_grad_(True)
     out = discriminator.classifier(mix)
     (grad,) = torch.autograd.grad(out, mix, torch.ones_like(out), create_graph=True)
-    return (grad.norm(2, dim=1) - 1).pow(2).mean()
+    # The norm over dim 1 taken over the last dim of a (T, H, N) copy: the same values to float
+    # rounding, where PyTorch reduces the middle dim of a (T, N, H) tensor several times slower
+    # (benchmarks/gail_penalty_speed.py). A norm, not sqrt(sum of squares): its gradient at 0 is 0.
+    norms = grad.transpose(1, 2).contiguous().norm(2, dim=-1)
+    return (norms - 1).pow(2).mean()
 
 
 def discriminator_loss(discriminator: Discriminator, expert: DemoBatch, obs: torch.Tensor, actions: torch.Tensor,
