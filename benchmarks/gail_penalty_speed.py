@@ -56,7 +56,7 @@ def discriminator_step(task: str):
     return run, disc
 
 
-def penalty_only(disc, task: str):
+def penalty_only(disc):
     torch.manual_seed(0)
     e, p = torch.randn(100, 10, 256), torch.randn(100, 10, 256)
 
@@ -101,7 +101,7 @@ def main() -> None:
     check_same(step, disc)
     print(f"| {args.task}, pass | released norm (CPU ms: median, quartiles) | now | speed-up |")
     print("|---|---|---|---|")
-    for name, run in (("gradient penalty forward + backward", penalty_only(disc, args.task)),
+    for name, run in (("gradient penalty forward + backward", penalty_only(disc)),
                       ("discriminator step (loss + backward)", step)):
         times = cpu_ms(run, disc, args.repeats)
         cells = [f"{np.median(t):.1f} ({np.percentile(t, 25):.1f}-{np.percentile(t, 75):.1f})" for t in times.values()]
