@@ -51,7 +51,7 @@ from coopnav_advisor.ppo.routines import StagePlan, compose_policy_loss, value_l
 from coopnav_advisor.ppo.update import UpdateSettings, minibatch_groups, normalise
 
 __all__ = ["Discriminator", "RunningMeanStd", "masked_gru", "gradient_penalty", "discriminator_loss", "gail_rewards",
-           "gail_update", "PENALTY_COEF"]
+           "gail_update", "load_released_discriminator", "PENALTY_COEF"]
 
 PENALTY_COEF = 10.0  # the released GAILDiscriminatorLoss's gradient_penalty_coeff
 
@@ -132,6 +132,29 @@ class Discriminator(nn.Module):
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
         return self.classifier(self.encode(obs, actions, starts)).squeeze(-1)
+
+
+def load_released_discriminator(discriminator: Discriminator, weights: dict[str, torch.Tensor]) -> Discriminator:
+    """Copy a released MiniGrid discriminator's parameters (``MiniGridDiscriminatorRNN``'s names,
+    without the actor-critic's ``discriminator.`` prefix) into ``discriminator``; returns it.
+
+    The released three cell tables (object, colour, state) go to their rows of our one table, at
+    ``offsets``; its GRU's ``_l0`` weights to our cell's, and its start state of shape (1, 1, H)
+    to ours of (H,). The classifier has the same layout on both sides.
+    """
+    if not discriminator.cells:
+        raise ValueError("only the MiniGrid discriminator has a released layout to load here")
+    with torch.no_grad():
+        for name, offset in zip(("object", "color", "state"), discriminator.offsets.tolist()):
+            table = weights[f"{name}_embedding.weight"]
+            discriminator.obs_embed.weight[offset:offset + len(table)] = table
+        discriminator.action_embed.weight.copy_(weights["action_embedding.weight"])
+        for part in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+            getattr(discriminator.rnn, part).copy_(weights[f"state_encoder.rnn.{part}_l0"])
+        discriminator.start_state.copy_(weights["start_hidden_state"].view(-1))
+        discriminator.classifier.load_state_dict(
+            {k.removeprefix("classifier."): v for k, v in weights.items() if k.startswith("classifier.")})
+    return discriminator
 
 
 def masked_gru(cell: nn.GRUCell, x: torch.Tensor, h0: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
