@@ -112,7 +112,9 @@ def ppo_result(model, t) -> dict:
     try:
         loss_fn.loss(step_count=0, batch=batch, actor_critic_output=out)
         loss_runs = True
-    except KeyError:
+    except KeyError as error:
+        if error.args != (0,):
+            raise
         loss_runs = False
     rms.mean[:], rms.var[:], rms.count = 0.0, RETURN_VAR, 1e-4  # undo the failed call's update
     parts = {k: (per_step.mean(), w) for k, (per_step, w) in loss_fn.loss_per_step(0, batch, out).items()}
