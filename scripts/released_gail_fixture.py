@@ -6,7 +6,10 @@ expert batch and the agent minibatch, plus 10 x the gradient penalty), whose gra
 the discriminator, and ``GAILPPO`` on the agent minibatch with a given running variance of the
 returns, whose gradient reaches only the policy (its rewards are detached logits).
 
-Needs the released code importable (see /work/released/README.md). Run from this repository's root:
+Needs the released code importable, as for ``released_advisor_fixture.py``: AllenAct at commit
+894c2ce1 with allenai/advisor (6849755) as ``projects/advisor`` and its directory on the path
+(``advisor_losses``, ``gail_models``), gym-minigrid and stable-baselines3 1.1. Run from this
+repository's root:
 
     PYTHONPATH=<allenact>:<allenact>/projects/advisor python scripts/released_gail_fixture.py
 """
