@@ -1,6 +1,6 @@
 # LC Corrupt, BC tf=1 -> PPO at draws 7 and 8: the two draws where the released runs lead the sweep's most
 # (0.466 and 0.903 there; 0.009 and 0.000 here). Seeds 1-3, run one at a time beside the sweep's two jobs
-# (2026-12-25, AMD EPYC, commit 61d1cf6, training code of b24bdaf): eval.csv rows bc_tf1_then_ppo-draw<d>-seed<s>
+# (2026-12-25, AMD EPYC, commits 61d1cf6 and cbf1203, both with the training code of b24bdaf): eval.csv rows bc_tf1_then_ppo-draw<d>-seed<s>
 advisor-grid-train --task lc_corrupt --method bc_tf1_then_ppo --lr 0.001897661575797455 --stage-split 0.595416773080531 --seed 1 --total-steps 1000000 --eval-every 250000 --eval-episodes 200 --torch-threads 1 --progress false --out-dir ../runs/seed_replicates --name lc_corrupt-bc_tf1_then_ppo-draw7-seed1
 advisor-grid-train --task lc_corrupt --method bc_tf1_then_ppo --lr 0.001897661575797455 --stage-split 0.595416773080531 --seed 2 --total-steps 1000000 --eval-every 250000 --eval-episodes 200 --torch-threads 1 --progress false --out-dir ../runs/seed_replicates --name lc_corrupt-bc_tf1_then_ppo-draw7-seed2
 advisor-grid-train --task lc_corrupt --method bc_tf1_then_ppo --lr 0.001897661575797455 --stage-split 0.595416773080531 --seed 3 --total-steps 1000000 --eval-every 250000 --eval-episodes 200 --torch-threads 1 --progress false --out-dir ../runs/seed_replicates --name lc_corrupt-bc_tf1_then_ppo-draw7-seed3
