@@ -125,3 +125,14 @@ def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
             original = first[(routine, t.draw)]
             assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in original.items() if k != "seed"}
             assert t.params["seed"] != original["seed"]
+    # ADVISOR on WC Once Switch at 25 draws: its first 10 are the other_minigrid sweep's own trials
+    more = load_spec(SPECS / "wc_once_switch_advisor_25_draws.toml").trials()
+    sweep = {t.trial_id for t in load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
+             if (t.task, t.routine) == ("wc_once_switch", "advisor")}
+    assert len(more) == 25 and {t.trial_id for t in more if t.draw < 10} == sweep
+    drawn = {t.draw: t.params for t in more}
+    reseeded = load_spec(SPECS / "wc_once_switch_advisor_reseeded.toml").trials()
+    assert sorted(t.draw for t in reseeded) == list(range(25))
+    for t in reseeded:
+        assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in drawn[t.draw].items() if k != "seed"}
+        assert t.params["seed"] != drawn[t.draw]["seed"]
