@@ -136,3 +136,10 @@ def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
     for t in reseeded:
         assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in drawn[t.draw].items() if k != "seed"}
         assert t.params["seed"] != drawn[t.draw]["seed"]
+    sweep = {t.draw: t.params for t in load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
+             if (t.task, t.routine) == ("wc_faulty_switch", "advisor")}
+    reseeded = load_spec(SPECS / "wc_faulty_switch_advisor_reseeded.toml").trials()
+    assert sorted(t.draw for t in reseeded) == list(range(10))
+    for t in reseeded:
+        assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in sweep[t.draw].items() if k != "seed"}
+        assert t.params["seed"] != sweep[t.draw]["seed"]
