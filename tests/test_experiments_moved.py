@@ -99,6 +99,14 @@ def test_table_a5_minigrid_script_runs_the_sweeps_in_order_past_a_failure(tmp_pa
     assert (runs / "wc_corrupt" / "records.jsonl").read_text() == ""
 
 
+def assert_same_draws_new_seeds(reseeded, original_params_by_draw):
+    """Each reseeded trial has its original draw's hyperparameters and another environment seed."""
+    for t in reseeded:
+        original = original_params_by_draw[t.draw]
+        assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in original.items() if k != "seed"}
+        assert t.params["seed"] != original["seed"]
+
+
 def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
     counts = {}
     for path in sorted(SPECS.glob("*.toml")):
@@ -121,25 +129,17 @@ def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
     for routine in ("advisor", "ppo"):
         reseeded = load_spec(SPECS / f"wc_corrupt_{routine}_reseeded.toml").trials()
         assert len(reseeded) == 25 and {t.routine for t in reseeded} == {routine}
-        for t in reseeded:
-            original = first[(routine, t.draw)]
-            assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in original.items() if k != "seed"}
-            assert t.params["seed"] != original["seed"]
+        assert_same_draws_new_seeds(reseeded, {t.draw: first[(routine, t.draw)] for t in reseeded})
     # ADVISOR on WC Once Switch at 25 draws: its first 10 are the other_minigrid sweep's own trials
     more = load_spec(SPECS / "wc_once_switch_advisor_25_draws.toml").trials()
     sweep = {t.trial_id for t in load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
              if (t.task, t.routine) == ("wc_once_switch", "advisor")}
     assert len(more) == 25 and {t.trial_id for t in more if t.draw < 10} == sweep
-    drawn = {t.draw: t.params for t in more}
     reseeded = load_spec(SPECS / "wc_once_switch_advisor_reseeded.toml").trials()
     assert sorted(t.draw for t in reseeded) == list(range(25))
-    for t in reseeded:
-        assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in drawn[t.draw].items() if k != "seed"}
-        assert t.params["seed"] != drawn[t.draw]["seed"]
-    sweep = {t.draw: t.params for t in load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
-             if (t.task, t.routine) == ("wc_faulty_switch", "advisor")}
+    assert_same_draws_new_seeds(reseeded, {t.draw: t.params for t in more})
+    sweep_params = {t.draw: t.params for t in load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
+                    if (t.task, t.routine) == ("wc_faulty_switch", "advisor")}
     reseeded = load_spec(SPECS / "wc_faulty_switch_advisor_reseeded.toml").trials()
     assert sorted(t.draw for t in reseeded) == list(range(10))
-    for t in reseeded:
-        assert {k: v for k, v in t.params.items() if k != "seed"} == {k: v for k, v in sweep[t.draw].items() if k != "seed"}
-        assert t.params["seed"] != sweep[t.draw]["seed"]
+    assert_same_draws_new_seeds(reseeded, sweep_params)
