@@ -130,16 +130,18 @@ def test_shipped_specs_parse_and_the_poisoned_doors_one_is_the_papers():
         reseeded = load_spec(SPECS / f"wc_corrupt_{routine}_reseeded.toml").trials()
         assert len(reseeded) == 25 and {t.routine for t in reseeded} == {routine}
         assert_same_draws_new_seeds(reseeded, {t.draw: first[(routine, t.draw)] for t in reseeded})
-    # ADVISOR on WC Once Switch at 25 draws: its first 10 are the other_minigrid sweep's own trials
+    # ADVISOR on both WC switch tasks at 25 draws: the first 10 are the other_minigrid sweep's own trials
+    other_minigrid = load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
+    for task in ("wc_once_switch", "wc_faulty_switch"):
+        more = load_spec(SPECS / f"{task}_advisor_25_draws.toml").trials()
+        sweep = {t.trial_id for t in other_minigrid if (t.task, t.routine) == (task, "advisor")}
+        assert len(more) == 25 and {t.task for t in more} == {task}
+        assert {t.trial_id for t in more if t.draw < 10} == sweep
     more = load_spec(SPECS / "wc_once_switch_advisor_25_draws.toml").trials()
-    sweep = {t.trial_id for t in load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
-             if (t.task, t.routine) == ("wc_once_switch", "advisor")}
-    assert len(more) == 25 and {t.trial_id for t in more if t.draw < 10} == sweep
     reseeded = load_spec(SPECS / "wc_once_switch_advisor_reseeded.toml").trials()
     assert sorted(t.draw for t in reseeded) == list(range(25))
     assert_same_draws_new_seeds(reseeded, {t.draw: t.params for t in more})
-    sweep_params = {t.draw: t.params for t in load_spec(SPECS / "table_a5_other_minigrid.toml").trials()
-                    if (t.task, t.routine) == ("wc_faulty_switch", "advisor")}
+    sweep_params = {t.draw: t.params for t in other_minigrid if (t.task, t.routine) == ("wc_faulty_switch", "advisor")}
     reseeded = load_spec(SPECS / "wc_faulty_switch_advisor_reseeded.toml").trials()
     assert sorted(t.draw for t in reseeded) == list(range(10))
     assert_same_draws_new_seeds(reseeded, sweep_params)
