@@ -1,6 +1,6 @@
-"""Evaluate the final policies of WC Once Switch sweep runs on other validation sets.
+"""Evaluate the final policies of a task's sweep runs on other validation sets.
 
-    python results/table_a5/wc_once_switch_validation_sets/evaluate.py SWEEP_DIR OUT_CSV ROUTINE [ROUTINE ...]
+    python results/table_a5/wc_once_switch_validation_sets/evaluate.py SWEEP_DIR OUT_CSV ROUTINE [ROUTINE ...] [--task TASK]
 
 SWEEP_DIR is the sweep's output directory (``../runs/sweeps/other_minigrid``). Each run's
 ``checkpoints/final.pt`` is evaluated on the sweep's own validation set first (it must give the
@@ -8,8 +8,11 @@ run's last ``eval.csv`` row back exactly, else the script stops) and then on val
 200 other layouts from the validation half of the seed range each, with their own action samples.
 Rows already in OUT_CSV are kept and their runs not evaluated again, so the script resumes where
 it stopped, and a second sweep directory that shares runs with the first adds only its own.
+TASK is the sweep task whose runs are evaluated (default ``wc_once_switch``, the task it was
+written for).
 """
 
+import argparse
 import csv
 import json
 import sys
@@ -23,14 +26,14 @@ SETS = [0, 1, 2, 3, 4, 5]  # 0: the sweep's own validation set
 FIELDS = ["routine", "draw", "run", "validation_set", "mean_return", "success_rate"]
 
 
-def finished_runs(sweep_dir: Path, routine: str) -> list[tuple[int, Path]]:
-    """(draw, run directory) of the sweep's finished WC Once Switch runs of ``routine``, by draw."""
+def finished_runs(sweep_dir: Path, task: str, routine: str) -> list[tuple[int, Path]]:
+    """(draw, run directory) of the sweep's finished runs of ``routine`` on ``task``, by draw."""
     records = [json.loads(line) for line in (sweep_dir / "records.jsonl").open()]
-    return sorted((r["draw"], sweep_dir / "runs" / f"wc_once_switch-{routine}-{r['trial_id']}")
-                  for r in records if (r["task"], r["routine"]) == ("wc_once_switch", routine))
+    return sorted((r["draw"], sweep_dir / "runs" / f"{task}-{routine}-{r['trial_id']}")
+                  for r in records if (r["task"], r["routine"]) == (task, routine))
 
 
-def main(sweep_dir: str, out_csv: str, *routines: str) -> None:
+def main(sweep_dir: str, out_csv: str, routines: list[str], task: str = "wc_once_switch") -> None:
     torch.set_num_threads(1)
     out = Path(out_csv)
     done = set()
@@ -41,7 +44,7 @@ def main(sweep_dir: str, out_csv: str, *routines: str) -> None:
         if not done:
             writer.writeheader()
         for routine in routines:
-            for draw, run in finished_runs(Path(sweep_dir), routine):
+            for draw, run in finished_runs(Path(sweep_dir), task, routine):
                 to_do = [s for s in SETS if (run.name, s) not in done]
                 if not to_do:  # e.g. draws another sweep directory's pass has evaluated already
                     continue
@@ -62,4 +65,10 @@ def main(sweep_dir: str, out_csv: str, *routines: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("sweep_dir")
+    parser.add_argument("out_csv")
+    parser.add_argument("routines", nargs="+", metavar="routine")
+    parser.add_argument("--task", default="wc_once_switch")
+    args = parser.parse_args()
+    main(args.sweep_dir, args.out_csv, args.routines, args.task)
