@@ -1,4 +1,4 @@
-# WC Faulty Switch, BC demo: the released code at three of the sweep's draws, our runs of two of them again, and all
+# WC Faulty Switch, BC demo: the released code at four of the sweep's draws, our runs of two of them again, and all
 # their checkpoints on the six validation sets of ../wc_faulty_switch_validation_sets/. 2026-12-25, AMD EPYC family 25,
 # 2 cores, beside the sweep's two jobs; from the checkout, the released code set up as ../released_code/README.md says.
 
@@ -6,7 +6,7 @@
 #   PYTHONPATH=$PWD:$PWD/projects/advisor python projects/advisor/minigrid_and_pd_scripts/save_expert_demos.py bc \
 #       -b projects/advisor/minigrid_and_pd_experiments/ -o projects/advisor/minigrid_data/minigrid_demos \
 #       --env_name AskForHelpSimpleCrossing
-for d in "2 0.00010009746270561354" "4 0.0003490162420887714" "7 0.001897661575797455"; do
+for d in "2 0.00010009746270561354" "4 0.0003490162420887714" "7 0.001897661575797455" "9 0.009841627810516364"; do
     set -- $d
     results/table_a5/released_code/run_released.sh pure_offpolicy AskForHelpSimpleCrossing $2 none none 1 1000000 \
         ../runs/released/wc_faulty_switch_bc_demo_draw$1_seed1
@@ -28,4 +28,4 @@ advisor-grid-train --task wc_faulty_switch --method bc_demo --lr 0.0003490162420
 python results/table_a5/wc_faulty_switch_bc_demo_released/evaluate.py ../runs/bc_demo_check/eval_sets.csv \
     ../runs/bc_demo_check/wc_faulty_switch-bc_demo-draw2/checkpoints/final.pt \
     --ours ../runs/bc_demo_check/wc_faulty_switch-bc_demo-draw{2,4}/checkpoints/final.pt \
-    --released $(find ../runs/released/wc_faulty_switch_bc_demo_draw{2,4,7}_seed1/checkpoints -name '*.pt' | sort)
+    --released $(find ../runs/released/wc_faulty_switch_bc_demo_draw{2,4,7,9}_seed1/checkpoints -name '*.pt' | sort)
