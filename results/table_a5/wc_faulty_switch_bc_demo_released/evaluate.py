@@ -35,6 +35,14 @@ def run_name(code: str, path: str) -> str:
     return Path(path).parents[1 if code == "ours" else 3].name
 
 
+def load_policy(code: str, path: str, task_from: str) -> torch.nn.Module:
+    """Our checkpoint as it is, or a released one moved into the model of ``task_from``."""
+    if code == "ours":
+        return load_checkpoint(path)[0]
+    weights = torch.load(path, map_location="cpu", weights_only=True)["model_state_dict"]
+    return load_released_weights(load_checkpoint(task_from)[0], weights).eval()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out_csv")
@@ -43,23 +51,20 @@ def main() -> None:
     parser.add_argument("--released", nargs="*", default=[])
     args = parser.parse_args()
     torch.set_num_threads(1)
-    base, cfg = load_checkpoint(args.task_from)
+    _, cfg = load_checkpoint(args.task_from)
     out = Path(args.out_csv)
     done = {(r["run"], int(r["step"]), int(r["validation_set"])) for r in csv.DictReader(out.open())} if out.exists() else set()
-    policies = [("ours", p, cfg.total_steps, lambda p=p: load_checkpoint(p)[0]) for p in args.ours]
-    policies += [("released", p, released_step(p),
-                  lambda p=p: load_released_weights(load_checkpoint(args.task_from)[0],
-                                                    torch.load(p, map_location="cpu", weights_only=True)["model_state_dict"]).eval())
-                 for p in args.released]
+    policies = [("ours", p, cfg.total_steps) for p in args.ours]
+    policies += [("released", p, released_step(p)) for p in args.released]
     with out.open("a", newline="") as f:
         writer = csv.DictWriter(f, FIELDS)
         if not done:
             writer.writeheader()
-        for code, path, step, load in policies:
+        for code, path, step in policies:
             to_do = [s for s in SETS if (run_name(code, path), step, s) not in done]
             if not to_do:
                 continue
-            model = load()
+            model = load_policy(code, path, args.task_from)
             for s in to_do:
                 seed = VALIDATION_SEED if s == 0 else s
                 samples = sampling_seed(cfg.eval_sampling, cfg.seed) if s == 0 else s
